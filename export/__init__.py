@@ -1,0 +1,1 @@
+"""Torch side of amot: model definitions, training, checkpoint loading, ONNX export."""
