@@ -1,0 +1,111 @@
+"""Drawing of one synthetic frame: ground warp, shadows, bodies with markings, occluders, and
+the camera's photometric effects (illumination drift, motion blur, noise)."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from amot_cli.synth.world import MARKINGS_BGR
+
+if TYPE_CHECKING:
+    from amot_cli.synth.scene import SyntheticScene
+
+_SHADOW = (38, 40, 42)
+
+
+def _shrink(poly: NDArray[np.float64], fx: float, fy: float, shift: float = 0.0) -> NDArray[np.int32]:
+    """Scale a 4-corner body polygon about its centre along its own axes (fx along length)."""
+    c = poly.mean(0)
+    u = (poly[1] - poly[0]) / 2  # half length axis
+    v = (poly[3] - poly[0]) / 2  # half width axis
+    cc = c + u * shift
+    pts = np.array([cc - u * fx - v * fy, cc + u * fx - v * fy, cc + u * fx + v * fy, cc - u * fx + v * fy])
+    return np.round(pts * 16).astype(np.int32)
+
+
+def _fill(img: NDArray[np.uint8], pts16: NDArray[np.int32], colour) -> None:
+    cv2.fillConvexPoly(img, pts16, tuple(float(c) for c in colour), cv2.LINE_AA, 4)
+
+
+def _draw_vehicle(img, poly, colour, marking, marking_pos, zoom) -> None:
+    off = np.array([2.5, 2.5]) * zoom
+    _fill(img, _shrink(poly + off, 1.0, 1.0), _SHADOW)
+    _fill(img, _shrink(poly, 1.0, 1.0), colour)
+    dark = np.clip(np.asarray(colour) * 0.55, 0, 255)
+    _fill(img, _shrink(poly, 0.12, 0.8, 0.45), (30, 32, 36))            # windscreen
+    _fill(img, _shrink(poly, 0.42, 0.72, -0.05), np.clip(np.asarray(colour) * 0.85 + 10, 0, 255))  # roof
+    _fill(img, _shrink(poly, 0.08, 0.7, -0.55), dark)                   # rear window
+    if marking >= 0:
+        _fill(img, _shrink(poly, 0.1, 0.35, marking_pos), MARKINGS_BGR[marking])
+
+
+def _draw_pedestrian(img, poly, colour, marking) -> None:
+    x1, y1 = poly[:, 0].min(), poly[:, 1].min()
+    x2, y2 = poly[:, 0].max(), poly[:, 1].max()
+    w, h = x2 - x1, y2 - y1
+    s = 16
+    r = lambda a, b, c, d, col: cv2.rectangle(  # noqa: E731
+        img, (int(a * s), int(b * s)), (int(c * s), int(d * s)), tuple(float(v) for v in col), -1, cv2.LINE_AA, 4)
+    cv2.ellipse(img, (int((x1 + w * 0.8) * s), int(y2 * s)), (int(w * 0.7 * s), int(h * 0.12 * s)), 0, 0, 360,
+                _SHADOW, -1, cv2.LINE_AA, 4)
+    r(x1 + w * 0.2, y1 + h * 0.55, x2 - w * 0.2, y2, (45, 45, 60))                 # legs
+    r(x1, y1 + h * 0.2, x2, y1 + h * 0.6, colour)                                     # torso
+    cv2.circle(img, (int((x1 + w / 2) * s), int((y1 + h * 0.11) * s)), int(max(w * 0.32, 1) * s),
+               (120, 150, 190), -1, cv2.LINE_AA, 4)                                   # head
+    if marking >= 0:
+        r(x1 + w * 0.25, y1 + h * 0.3, x2 - w * 0.25, y1 + h * 0.42, MARKINGS_BGR[marking])
+
+
+def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[np.float64],
+               upright: NDArray[np.bool_], keep: NDArray[np.bool_]) -> NDArray[np.uint8]:
+    """Render the (H, W, 3) BGR frame for camera matrix ``m`` (2x3 world->image)."""
+    cfg, tr, rng = scene.cfg, scene.traffic, scene.rng
+    w, h = scene.size
+    img = cv2.warpAffine(scene.ground, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    zoom = float(np.hypot(m[0, 0], m[1, 0]))
+    in_view = ((polys[..., 0].max(1) > -5) & (polys[..., 0].min(1) < w + 5)
+               & (polys[..., 1].max(1) > -5) & (polys[..., 1].min(1) < h + 5))
+    order = np.flatnonzero(in_view & ~upright).tolist() + np.flatnonzero(in_view & upright).tolist()
+    for i in order:
+        if upright[i]:
+            _draw_pedestrian(img, polys[i], tr.colour[i], tr.marking[i])
+        else:
+            _draw_vehicle(img, polys[i], tr.colour[i], tr.marking[i], tr.marking_pos[i], zoom)
+    occ = scene.occluders
+    for x1, y1, x2, y2 in occ.bridges_xyxy:
+        corners = np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]]) @ m[:, :2].T + m[:, 2]
+        _fill(img, np.round(corners * 16).astype(np.int32), (120, 124, 128))
+        inner = corners.mean(0) + (corners - corners.mean(0)) * np.array([[0.9], [0.9], [0.9], [0.9]])
+        cv2.polylines(img, [np.round(inner * 16).astype(np.int32)], True, (160, 165, 170), 2, cv2.LINE_AA, 4)
+    if len(occ.trees_xyr):
+        centres = occ.trees_xyr[:, :2] @ m[:, :2].T + m[:, 2]
+        for (cx, cy), r in zip(centres, occ.trees_xyr[:, 2] * zoom):
+            if -r < cx < w + r and -r < cy < h + r:
+                cv2.circle(img, (int(cx * 16), int(cy * 16)), int(r * 16), (40, 95, 45), -1, cv2.LINE_AA, 4)
+                cv2.circle(img, (int((cx - r * 0.2) * 16), int((cy - r * 0.2) * 16)), int(r * 0.6 * 16),
+                           (55, 125, 60), -1, cv2.LINE_AA, 4)
+    return _camera_effects(scene, img, rng)
+
+
+def _camera_effects(scene: "SyntheticScene", img: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:
+    cfg = scene.cfg
+    t = scene.frame_index / scene.fps
+    gain = 1.0 + cfg.illumination_amp * np.sin(2 * np.pi * t / 13.0 + scene.phase[2])
+    cast = 1.0 + 0.3 * cfg.illumination_amp * np.sin(2 * np.pi * t / 7.0 + np.array([0.0, 2.1, 4.2]))
+    img = cv2.multiply(img, tuple(float(v) for v in (gain * cast)) + (1.0,), dtype=cv2.CV_8U)
+    if cfg.blur_prob > 0 and rng.random() < cfg.blur_prob:
+        k = int(rng.integers(cfg.blur_px[0], cfg.blur_px[1] + 1)) | 1
+        kernel = np.zeros((k, k), np.float32)
+        angle = rng.uniform(0, np.pi)
+        c, s = np.cos(angle) * (k // 2), np.sin(angle) * (k // 2)
+        cv2.line(kernel, (int(k // 2 - c), int(k // 2 - s)), (int(k // 2 + c), int(k // 2 + s)), 1.0, 1)
+        img = cv2.filter2D(img, -1, kernel / max(kernel.sum(), 1e-6))
+    if cfg.noise_std > 0:
+        noise = scene.noise[int(rng.integers(len(scene.noise)))]
+        dy, dx = (int(v) for v in rng.integers(0, 16, 2))
+        h, w = img.shape[:2]
+        img = cv2.add(img, noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)
+    return img

@@ -1,0 +1,182 @@
+"""One synthetic UAV sequence: a moving, rotating, zooming, jumping camera over the world.
+
+:class:`SyntheticScene` renders frames (BGR uint8) with their ground truth. All randomness comes
+from one ``numpy.random.Generator`` seeded by the caller, so a seed fixes the output exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from amot_cli.synth.presets import SceneConfig
+from amot_cli.synth.traffic import Traffic
+from amot_cli.synth.world import MARKINGS_BGR, PEDESTRIAN, build_roads, paint_ground, place_occluders
+
+
+@dataclass
+class SynthFrame:
+    """One frame and its ground truth (N objects, K ignored regions), image pixels.
+
+    frame: 1-based frame number. image_bgr: (H, W, 3) uint8 or None when not rendered.
+    ids (N,), boxes_xywh (N, 4) top-left x, y, width, height, classes (N,) VisDrone ids,
+    visibility (N,) in [0, 1], ignore_xywh (K, 4) ignored regions,
+    camera_shift_px: how far the image content moved since the previous frame (at the centre).
+    """
+
+    frame: int
+    image_bgr: NDArray[np.uint8] | None
+    ids: NDArray[np.int64]
+    boxes_xywh: NDArray[np.float32]
+    classes: NDArray[np.int64]
+    visibility: NDArray[np.float32]
+    ignore_xywh: NDArray[np.float32]
+    camera_shift_px: float
+
+
+class SyntheticScene:
+    """A sequence generator. ``size`` is (width, height) in pixels."""
+
+    def __init__(self, cfg: SceneConfig, seed: int, size: tuple[int, int] = (1280, 720),
+                 fps: float = 30.0) -> None:
+        self.cfg, self.size, self.fps = cfg, size, fps
+        self.rng = rng = np.random.default_rng(seed)
+        w, h = size
+        self.world_wh = (int(w * cfg.world_scale), int(h * cfg.world_scale))
+        self.roads = build_roads(self.world_wh, cfg, rng)
+        self.ground = paint_ground(self.world_wh, self.roads, rng)
+        self.occluders = place_occluders(self.world_wh, self.roads, cfg, rng)
+        self.parking_xyxy = self._parking_lots()
+        self.traffic = Traffic(self.world_wh, self.roads, cfg, fps, rng, self.parking_xyxy)
+        ww, wh = self.world_wh
+        self.centre = np.array([ww / 2, wh / 2]) + rng.uniform(-0.1, 0.1, 2) * self.world_wh
+        angle = rng.uniform(0, 2 * np.pi)
+        self.pan_dir = np.array([np.cos(angle), np.sin(angle)])
+        self.rot0 = rng.uniform(-np.pi, np.pi) if cfg.rotation_deg_per_s > 0 else 0.0
+        self.phase = rng.uniform(0, 2 * np.pi, 3)
+        self.jpeg_q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+        self.noise = [rng.normal(0, cfg.noise_std, (h + 16, w + 16, 3)).astype(np.int16) for _ in range(2)]
+        self.frame_index = 0
+        self._prev_matrix: NDArray[np.float64] | None = None
+
+    def _parking_lots(self) -> NDArray[np.float64]:
+        """VisDrone-style ignored regions: parking lots beside roads, world px (x1 y1 x2 y2)."""
+        lots = []
+        ppm, ww, wh = self.cfg.px_per_m, *self.world_wh
+        for _ in range(self.cfg.num_ignore_regions):
+            c, n = self.roads.h_roads[int(self.rng.integers(len(self.roads.h_roads)))]
+            y1 = c + self.roads.half_width(n) + self.roads.sidewalk_px + 2 * ppm
+            x1 = self.rng.uniform(0.2, 0.6) * ww
+            lots.append((x1, y1, x1 + 30 * ppm, y1 + 13 * ppm))
+            cv2.rectangle(self.ground, (int(x1), int(y1)), (int(x1 + 30 * ppm), int(y1 + 13 * ppm)),
+                          (95, 95, 98), -1)
+        return np.array(lots, np.float64).reshape(-1, 4)
+
+    # ------------------------------------------------------------------ camera
+    def _camera_matrix(self) -> NDArray[np.float64]:
+        """2x3 world->image affine: image = zoom * R(theta) (world - centre) + frame centre."""
+        cfg, t = self.cfg, self.frame_index / self.fps
+        z_lo, z_hi = cfg.zoom_range
+        zoom = (z_lo + z_hi) / 2 + (z_hi - z_lo) / 2 * np.sin(2 * np.pi * t / cfg.zoom_period_s + self.phase[0])
+        theta = self.rot0 + np.deg2rad(cfg.rotation_deg_per_s) * cfg.zoom_period_s / (2 * np.pi) * np.sin(
+            2 * np.pi * t / cfg.zoom_period_s + self.phase[1])
+        c, s = np.cos(theta) * zoom, np.sin(theta) * zoom
+        w, h = self.size
+        a = np.array([[c, -s], [s, c]])
+        return np.hstack([a, (np.array([w / 2, h / 2]) - a @ self.centre)[:, None]])
+
+    def _move_camera(self) -> None:
+        cfg, rng = self.cfg, self.rng
+        self.pan_dir = self.pan_dir + rng.normal(0, 0.03, 2)
+        self.pan_dir /= np.linalg.norm(self.pan_dir)
+        self.centre = self.centre + self.pan_dir * cfg.pan_speed_px / cfg.zoom_range[0]
+        if rng.random() < cfg.jump_prob_per_s / self.fps:
+            angle = rng.uniform(0, 2 * np.pi)
+            self.centre = self.centre + rng.uniform(*cfg.jump_px) * np.array([np.cos(angle), np.sin(angle)])
+        margin = 0.5 * np.hypot(*self.size) / cfg.zoom_range[0]
+        lo, hi = np.array([margin, margin]), np.array(self.world_wh) - margin
+        outside = (self.centre < lo) | (self.centre > hi)
+        self.pan_dir[outside] *= -1
+        self.centre = np.clip(self.centre, lo, np.maximum(lo, hi))
+
+    # ------------------------------------------------------------------ frames
+    def next_frame(self, render: bool = True) -> SynthFrame:
+        """Advance one frame and return it (``render=False`` skips drawing: ground truth only)."""
+        if self.frame_index > 0:
+            self.traffic.step()
+            self._move_camera()
+        self.frame_index += 1
+        m = self._camera_matrix()
+        shift = 0.0 if self._prev_matrix is None else float(np.hypot(*(m[:, 2] - self._prev_matrix[:, 2]
+                                                                        + (m[:, :2] - self._prev_matrix[:, :2]) @ self.centre)))
+        self._prev_matrix = m
+        polys, upright = self._object_polygons(m)
+        ids, boxes, classes, vis, keep = self._annotate(polys, upright)
+        image = self._draw(m, polys, upright, keep) if render else None
+        ign = self._project_boxes(m, self.parking_xyxy)
+        return SynthFrame(self.frame_index, image, ids, boxes, classes, vis, ign, shift)
+
+    def _object_polygons(self, m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """(N, 4, 2) image-pixel corners of every agent; pedestrians are upright in the image."""
+        tr = self.traffic
+        zoom = float(np.hypot(m[0, 0], m[1, 0]))
+        centres = tr.pos @ m[:, :2].T + m[:, 2]
+        upright = tr.classes == PEDESTRIAN
+        half = tr.size_px / 2
+        local = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], np.float64)
+        cos, sin = np.cos(tr.heading), np.sin(tr.heading)
+        corners_world = np.empty((len(tr.ids), 4, 2))
+        lx, ly = local[None, :, 0] * half[:, 0:1], local[None, :, 1] * half[:, 1:2]
+        corners_world[..., 0] = tr.pos[:, 0:1] + lx * cos[:, None] - ly * sin[:, None]
+        corners_world[..., 1] = tr.pos[:, 1:2] + lx * sin[:, None] + ly * cos[:, None]
+        polys = corners_world @ m[:, :2].T + m[:, 2]
+        # pedestrians: an upright figure (w x h) standing on its ground point
+        ped_w, ped_h = half[upright, 0] * zoom, tr.size_px[upright, 1] * zoom
+        base = centres[upright]
+        polys[upright] = np.stack([
+            np.stack([base[:, 0] - ped_w, base[:, 1] - ped_h], 1),
+            np.stack([base[:, 0] + ped_w, base[:, 1] - ped_h], 1),
+            np.stack([base[:, 0] + ped_w, base[:, 1]], 1),
+            np.stack([base[:, 0] - ped_w, base[:, 1]], 1)], 1)
+        return polys, upright
+
+    def _annotate(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]):
+        """Boxes clipped to the image, visibility = unoccluded share x inside-image share."""
+        w, h = self.size
+        x1, y1 = polys[..., 0].min(1), polys[..., 1].min(1)
+        x2, y2 = polys[..., 0].max(1), polys[..., 1].max(1)
+        full = (x2 - x1) * (y2 - y1)
+        cx1, cy1, cx2, cy2 = np.clip(x1, 0, w), np.clip(y1, 0, h), np.clip(x2, 0, w), np.clip(y2, 0, h)
+        inside = np.clip(cx2 - cx1, 0, None) * np.clip(cy2 - cy1, 0, None) / np.maximum(full, 1e-6)
+        # occlusion: 5x5 sample points over each body, tested in world coordinates
+        tr = self.traffic
+        g = np.linspace(-0.4, 0.4, 5)
+        gx, gy = np.meshgrid(g, g)
+        cos, sin = np.cos(tr.heading)[:, None], np.sin(tr.heading)[:, None]
+        lx, ly = gx.ravel()[None] * tr.size_px[:, 0:1], gy.ravel()[None] * tr.size_px[:, 1:2]
+        lx = np.where(upright[:, None], gx.ravel()[None] * tr.size_px[:, 0:1], lx)
+        ly = np.where(upright[:, None], 0.0 * ly, ly)  # pedestrians: the ground footprint line
+        pts = np.stack([tr.pos[:, 0:1] + lx * cos - ly * sin, tr.pos[:, 1:2] + lx * sin + ly * cos], -1)
+        unoccluded = 1.0 - self.occluders.covered(pts).mean(1)
+        vis = unoccluded * inside
+        keep = (inside >= 0.4) & ((cx2 - cx1) >= 2) & ((cy2 - cy1) >= 2)
+        boxes = np.stack([cx1, cy1, cx2 - cx1, cy2 - cy1], 1)[keep].astype(np.float32)
+        return (tr.ids[keep].copy(), boxes, tr.classes[keep].copy(), vis[keep].astype(np.float32), keep)
+
+    def _project_boxes(self, m: NDArray[np.float64], xyxy: NDArray[np.float64]) -> NDArray[np.float32]:
+        if len(xyxy) == 0:
+            return np.zeros((0, 4), np.float32)
+        corners = np.stack([xyxy[:, [0, 1]], xyxy[:, [2, 1]], xyxy[:, [2, 3]], xyxy[:, [0, 3]]], 1)
+        img = corners @ m[:, :2].T + m[:, 2]
+        w, h = self.size
+        x1, y1 = np.clip(img[..., 0].min(1), 0, w), np.clip(img[..., 1].min(1), 0, h)
+        x2, y2 = np.clip(img[..., 0].max(1), 0, w), np.clip(img[..., 1].max(1), 0, h)
+        ok = (x2 - x1 > 1) & (y2 - y1 > 1)
+        return np.stack([x1, y1, x2 - x1, y2 - y1], 1)[ok].astype(np.float32)
+
+    def _draw(self, m, polys, upright, keep) -> NDArray[np.uint8]:
+        from amot_cli.synth.render import draw_frame
+
+        return draw_frame(self, m, polys, upright, keep)
