@@ -18,6 +18,7 @@ out (``export.checkpoint`` drops it on load).
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping
 
@@ -292,3 +293,24 @@ def build_dla34(heads: Mapping[str, int] | None = None, head_conv: int = 256,
     model = DLASeg(dict(AMOT_HEADS if heads is None else heads), down_ratio=down_ratio,
                    final_kernel=1, last_level=5, head_conv=head_conv)
     return model.eval()
+
+
+@torch.no_grad()
+def fold_dcn_batchnorm(model: nn.Module) -> nn.Module:
+    """Copy of ``model`` (eval) with each DCN's BatchNorm folded into the DCN weight/bias.
+
+    Inference only: ``BN(DCN(x)) = DCN'(x)`` with ``W' = W * s``, ``b' = (b - mean) * s +
+    beta``, ``s = gamma / sqrt(var + eps)``; the BN becomes an Identity (so the copy's
+    state_dict no longer matches checkpoints). ONNX has no DeformConv+BN fusion, so this
+    saves one full-map pass per DCN block and keeps BN parameters out of quantization.
+    """
+    folded = copy.deepcopy(model).eval()
+    for block in folded.modules():
+        if not isinstance(block, DeformConvBlock) or not isinstance(block.actf[0], nn.BatchNorm2d):
+            continue
+        bn, dcn = block.actf[0], block.conv
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        dcn.weight.mul_(scale.view(-1, 1, 1, 1))
+        dcn.bias.copy_((dcn.bias - bn.running_mean) * scale + bn.bias)
+        block.actf[0] = nn.Identity()
+    return folded

@@ -1,0 +1,163 @@
+"""Static int8 quantization (QDQ, per-channel) of a contract ONNX model with onnxruntime.
+
+Calibration frames go through the runtime's own pre-processing
+(:func:`amot_cli.detect.preprocess.preprocess`), so activation ranges are those the
+tracker will see. Ops onnxruntime cannot quantize (e.g. ``DeformConv``) stay float between
+DequantizeLinear/QuantizeLinear pairs. The contract metadata is copied into the int8 file,
+with ``amot.source`` noting the quantization.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnx
+from numpy.typing import NDArray
+from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat,
+                                      QuantType, quantize_static)
+
+from amot_cli.detect.model_meta import ModelMeta
+from amot_cli.detect.preprocess import preprocess
+from amot_cli.errors import AmotError
+from export.onnx_export import INPUT_NAME, save_atomic, set_metadata
+
+# Outputs whose final conv stays float by default: the heatmap decides which detections
+# exist and the ReID map feeds every cosine similarity, both sensitive to int8 rounding.
+DEFAULT_FP32_HEADS: tuple[str, ...] = ("hm", "id")
+# Ops on the way from a head's last conv to its graph output (e.g. the exported sigmoid).
+_PASS_THROUGH = {"Sigmoid", "Identity", "Relu"}
+
+
+@dataclass(frozen=True)
+class QuantReport:
+    """Result of :func:`quantize_int8`."""
+
+    path: Path
+    calib_frames: int
+    calib_hw: tuple[int, int]
+    excluded_nodes: tuple[str, ...]
+    fp32_bytes: int
+    int8_bytes: int
+
+
+class FrameCalibrationReader(CalibrationDataReader):
+    """Feeds BGR uint8 frames, pre-processed exactly as the runtime does, one per call."""
+
+    def __init__(self, frames: Sequence[NDArray[np.uint8]], meta: ModelMeta) -> None:
+        self._frames = list(frames)
+        self._meta = meta
+        self._it: Iterator[NDArray[np.uint8]] = iter(self._frames)
+
+    def get_next(self) -> dict[str, NDArray[np.float32]] | None:
+        frame = next(self._it, None)
+        if frame is None:
+            return None
+        x, _ = preprocess(frame, self._meta)
+        return {INPUT_NAME: x}
+
+    def rewind(self) -> None:
+        self._it = iter(self._frames)
+
+
+def head_nodes(model: onnx.ModelProto, heads: Sequence[str]) -> list[str]:
+    """Names of the nodes from each head's last ``Conv`` to its graph output ``heads[i]``."""
+    producer = {out: node for node in model.graph.node for out in node.output}
+    outputs = {o.name for o in model.graph.output}
+    names: list[str] = []
+    for head in heads:
+        if head not in outputs:
+            raise AmotError(f"model has no output named {head!r} to keep in float")
+        node = producer.get(head)
+        while node is not None and node.op_type in _PASS_THROUGH:
+            names.append(node.name)
+            node = producer.get(node.input[0])
+        if node is None or node.op_type != "Conv":
+            raise AmotError(f"output {head!r} is not produced by a Conv; cannot keep it float")
+        names.append(node.name)
+    return names
+
+
+def _name_nodes(model: onnx.ModelProto) -> None:
+    """Give unnamed nodes unique names (exclusion lists address nodes by name)."""
+    seen = {n.name for n in model.graph.node if n.name}
+    for i, node in enumerate(model.graph.node):
+        if not node.name:
+            name = f"{node.op_type}_{i}"
+            while name in seen:
+                name += "_"
+            node.name = name
+            seen.add(name)
+
+
+def _shape_preprocess(src: Path, dst: Path) -> Path:
+    """onnxruntime's ``quant_pre_process`` (optimisation + shape inference) into ``dst``;
+    falls back to ONNX shape inference only, then to ``src``, if it fails."""
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    for kwargs in ({}, {"skip_symbolic_shape": True}):
+        try:
+            quant_pre_process(str(src), str(dst), **kwargs)
+            return dst
+        except Exception:  # noqa: BLE001 - best-effort step; quantization works without it
+            continue
+    return src
+
+
+def quantize_int8(fp32_path: str | Path, out_path: str | Path,
+                  calib_images: Sequence[NDArray[np.uint8]], *,
+                  fp32_heads: Sequence[str] = DEFAULT_FP32_HEADS, per_channel: bool = True,
+                  calib_hw: tuple[int, int] | None = None, shape_preprocess: bool = True,
+                  method: CalibrationMethod = CalibrationMethod.MinMax) -> QuantReport:
+    """Quantize a contract model to int8 weights and activations (QDQ, per-channel).
+
+    Args:
+        fp32_path: float contract ONNX model (its ``amot.*`` metadata is required).
+        out_path: destination int8 model (written atomically).
+        calib_images: BGR uint8 frames [H, W, 3] of any size, letterboxed as at runtime.
+        fp32_heads: outputs whose final conv (and sigmoid) stay float; ``()`` quantizes all.
+        per_channel: per-output-channel weight scales.
+        calib_hw: letterbox size for calibration; default the model's ``amot.input_size``.
+            (Smaller sizes calibrate faster; ranges barely depend on it.)
+        shape_preprocess: run ``quant_pre_process`` first (shape inference, fusions).
+        method: onnxruntime calibration method (MinMax by default).
+    """
+    if not calib_images:
+        raise AmotError("int8 quantization needs at least one calibration frame")
+    fp32_path, out_path = Path(fp32_path), Path(out_path)
+    model = onnx.load_model(str(fp32_path))
+    props = {p.key: p.value for p in model.metadata_props}
+    meta = ModelMeta.from_props(props, where=str(fp32_path))
+    hw = tuple(calib_hw or meta.input_hw)
+    calib_meta = dataclasses.replace(meta, input_hw=(hw[0], hw[1]))
+
+    with tempfile.TemporaryDirectory(prefix="amot-quant-") as tmp:
+        src = Path(tmp) / "named.onnx"
+        _name_nodes(model)
+        onnx.save_model(model, str(src))
+        if shape_preprocess:
+            src = _shape_preprocess(src, Path(tmp) / "prep.onnx")
+        prepared = onnx.load_model(str(src))
+        _name_nodes(prepared)
+        onnx.save_model(prepared, str(src))
+        excluded = head_nodes(prepared, fp32_heads)
+        q_path = Path(tmp) / "int8.onnx"
+        quantize_static(str(src), str(q_path), FrameCalibrationReader(calib_images, calib_meta),
+                        quant_format=QuantFormat.QDQ, per_channel=per_channel,
+                        activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
+                        nodes_to_exclude=excluded, calibrate_method=method,
+                        extra_options={"ActivationSymmetric": False,
+                                       "WeightSymmetric": True})
+        q_model = onnx.load_model(str(q_path))
+    note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}, "
+            f"{len(calib_images)} calibration frames at {hw[0]}x{hw[1]}"
+            + (f", {'/'.join(fp32_heads)} heads kept float" if fp32_heads else "") + ")")
+    props["amot.source"] = f"{meta.source}; {note}" if meta.source else note
+    set_metadata(q_model, props)
+    save_atomic(q_model, out_path)
+    return QuantReport(path=out_path, calib_frames=len(calib_images), calib_hw=(hw[0], hw[1]),
+                       excluded_nodes=tuple(excluded), fp32_bytes=fp32_path.stat().st_size,
+                       int8_bytes=out_path.stat().st_size)
