@@ -134,10 +134,9 @@ def _parse_rows(path: str | os.PathLike[str], allowed_cols: Sequence[int],
 
     if counts.min() == counts.max():
         uniform = rows
-        n_cols = int(counts[0])
-    else:  # pad short rows with their defaults as strings
-        n_cols = int(counts.max())
-        uniform = [r + [repr(float(v)) for v in defaults[len(r):n_cols]] for r in rows]
+    else:  # mixed widths: cut every row to ``width`` fields, padding short ones with defaults
+        default_fields = [repr(float(v)) for v in defaults]
+        uniform = [(r + default_fields[len(r):])[:width] for r in rows]
     try:
         values = np.array(uniform, dtype=np.float64)
     except ValueError:

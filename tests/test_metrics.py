@@ -1,0 +1,158 @@
+"""Metrics: hand-computed cases, VisDrone rules, and equality with TrackEval's golden numbers.
+
+``tests/fixtures/metrics/golden.json`` was produced by TrackEval 1.3.0 itself
+(``tests/fixtures/metrics/make_golden.py``); TrackEval is not needed to run these tests.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amot_cli.errors import AmotError, InputFormatError
+from amot_cli.io.mot_text import MotTable
+from amot_cli.metrics import evaluate, evaluate_tables
+from amot_cli.metrics.preprocess import inside_ignored
+from amot_cli.metrics.seqdata import box_iou
+
+FIXTURES = Path(__file__).parent / "fixtures" / "metrics"
+GOLDEN = json.loads((FIXTURES / "golden.json").read_text())
+
+
+def _assert_same(ours: dict, golden: dict, where: str) -> None:
+    for key, value in golden.items():
+        assert key in ours, f"{where}: {key} missing"
+        if isinstance(value, (list, int)) and not isinstance(value, bool):
+            assert ours[key] == value, f"{where}: {key} {ours[key]} != {value}"
+        else:
+            assert ours[key] == pytest.approx(value, abs=1e-9), f"{where}: {key}"
+
+
+def test_golden_tud_mot() -> None:
+    report = evaluate(FIXTURES / "mot", FIXTURES / "mot_pred")
+    assert report.fmt == "mot" and set(report.sequences) == {"TUD-Campus", "TUD-Stadtmitte"}
+    for seq, golden in GOLDEN["mot"]["sequences"].items():
+        _assert_same(report.sequences[seq]["all"], golden, seq)
+    _assert_same(report.overall, GOLDEN["mot"]["combined"], "COMBINED")
+    campus = report.sequences["TUD-Campus"]["all"]
+    assert round(100 * campus["MOTA"], 2) == 52.65 and round(100 * campus["IDF1"], 2) == 55.77
+
+
+def test_golden_visdrone_per_class_and_combined() -> None:
+    report = evaluate(FIXTURES / "visdrone", FIXTURES / "visdrone_pred")  # auto-detected
+    assert report.fmt == "visdrone"
+    for seq, rows in GOLDEN["visdrone"]["sequences"].items():
+        for row, golden in rows.items():
+            _assert_same(report.sequences[seq][row], golden, f"{seq}/{row}")
+    for row, golden in GOLDEN["visdrone"]["combined"].items():
+        _assert_same(report.combined[row], golden, f"COMBINED/{row}")
+
+
+def _tracks(frames: list[int], ids: list[int], boxes: list[list[float]],
+            classes: list[int] | None = None, scores: list[float] | None = None) -> MotTable:
+    n = len(frames)
+    return MotTable(frames=np.array(frames, np.int32), ids=np.array(ids, np.int32),
+                    boxes_xywh=np.array(boxes, np.float64).reshape(n, 4),
+                    scores=np.array(scores or [1.0] * n, np.float32),
+                    classes=np.array(classes or [1] * n, np.int32),
+                    visibility=np.full(n, -1.0, np.float32))
+
+
+def _two_objects(n_frames: int = 6) -> MotTable:
+    frames, ids, boxes = [], [], []
+    for f in range(1, n_frames + 1):
+        for k, x in ((1, 0.0), (2, 100.0)):
+            frames.append(f)
+            ids.append(k)
+            boxes.append([x + 2 * f, 10.0, 20.0, 40.0])
+    return _tracks(frames, ids, boxes)
+
+
+def test_perfect_tracking() -> None:
+    gt = _two_objects()
+    m = evaluate_tables({"s": (gt, gt, None)}).overall
+    assert m["MOTA"] == 1.0 and m["IDF1"] == 1.0 and m["HOTA"] == pytest.approx(1.0)
+    assert (m["CLR_FP"], m["CLR_FN"], m["IDSW"], m["Frag"], m["MT"], m["ML"]) == (0, 0, 0, 0, 2, 0)
+    assert m["MOTP"] == pytest.approx(1.0) and m["LocA"] == pytest.approx(1.0)
+
+
+def test_one_id_switch() -> None:
+    gt = _two_objects()
+    pred = gt.select(np.arange(len(gt)))
+    pred.ids = np.where((pred.ids == 1) & (pred.frames >= 4), 9, pred.ids).astype(np.int32)
+    m = evaluate_tables({"s": (gt, pred, None)}).overall
+    assert m["IDSW"] == 1 and m["CLR_TP"] == 12
+    assert m["MOTA"] == pytest.approx((12 - 0 - 1) / 12)
+    # identity: object 1 best matched to id 1 for 3 of 6 frames -> 3 IDFN and 3 IDFP
+    assert (m["IDTP"], m["IDFN"], m["IDFP"]) == (9, 3, 3)
+
+
+def test_fragmentation_and_misses() -> None:
+    gt = _two_objects()
+    pred = gt.select(~((gt.ids == 2) & np.isin(gt.frames, [3, 4])))
+    m = evaluate_tables({"s": (gt, pred, None)}).overall
+    assert (m["CLR_FN"], m["Frag"], m["IDSW"]) == (2, 1, 0)
+
+
+def test_empty_predictions() -> None:
+    gt = _two_objects()
+    m = evaluate_tables({"s": (gt, MotTable.empty(), 6)}).overall
+    assert (m["CLR_FN"], m["ML"], m["IDFN"], m["MOTA"], m["HOTA"]) == (12, 2, 12, 0.0, 0.0)
+
+
+def test_gt_flag_zero_is_dropped_in_mot() -> None:
+    gt = _two_objects()
+    gt.scores = np.where(gt.ids == 2, 0.0, 1.0).astype(np.float32)
+    m = evaluate_tables({"s": (gt, gt.select(gt.ids == 1), None)}).overall
+    assert (m["CLR_TP"], m["CLR_FP"], m["CLR_FN"]) == (6, 0, 0)
+
+
+def test_iou_matches_hand_computation() -> None:
+    iou = box_iou(np.array([[0, 0, 10, 10]]), np.array([[5, 0, 10, 10], [20, 20, 1, 1],
+                                                        [0, 0, 0, 5]]))
+    np.testing.assert_allclose(iou, [[50 / 150, 0.0, 0.0]])
+
+
+def test_visdrone_ignored_region_rule() -> None:
+    region = _tracks([1], [0], [[0, 0, 100, 100]], classes=[0], scores=[0.0])
+    boxes = _tracks([1, 1, 1, 2], [1, 2, 3, 4],
+                    [[50, 0, 100, 10], [51, 0, 100, 10], [10, 10, 5, 5], [10, 10, 5, 5]])
+    # 50 % inside -> dropped; 49 % inside -> kept; other frames are unaffected
+    assert inside_ignored(boxes, region).tolist() == [True, False, True, False]
+
+
+def test_visdrone_drops_ignored_boxes_from_both_sides_and_matches_per_class() -> None:
+    gt = MotTable.concat([
+        _tracks([1, 2], [0, 0], [[0, 0, 100, 100]] * 2, classes=[0, 0], scores=[0.0, 0.0]),
+        _tracks([1, 2], [1, 1], [[10, 10, 20, 20]] * 2, classes=[4, 4]),       # inside: dropped
+        _tracks([1, 2], [2, 2], [[200, 10, 20, 20]] * 2, classes=[4, 4]),
+        _tracks([1, 2], [3, 3], [[300, 10, 20, 20]] * 2, classes=[1, 1]),
+    ])
+    pred = MotTable.concat([
+        _tracks([1, 2], [7, 7], [[10, 10, 20, 20]] * 2, classes=[4, 4]),       # inside: dropped
+        _tracks([1, 2], [8, 8], [[200, 10, 20, 20]] * 2, classes=[4, 4]),
+        _tracks([1, 2], [9, 9], [[300, 10, 20, 20]] * 2, classes=[4, 4]),      # wrong class
+    ])
+    report = evaluate_tables({"s": (gt, pred, None)}, fmt="visdrone")
+    car, ped = report.combined["car"], report.combined["pedestrian"]
+    assert (car["CLR_TP"], car["CLR_FP"], car["CLR_FN"]) == (2, 2, 0)
+    assert (ped["CLR_TP"], ped["CLR_FP"], ped["CLR_FN"]) == (0, 0, 2)
+    assert report.overall["CLR_FP"] == 2 and report.overall["CLR_FN"] == 2
+
+
+def test_duplicate_id_in_frame_is_an_error() -> None:
+    gt = _two_objects()
+    pred = _tracks([1, 1], [5, 5], [[0, 0, 5, 5], [10, 10, 5, 5]])
+    with pytest.raises(InputFormatError, match="frame 1 has id 5 more than once"):
+        evaluate_tables({"s": (gt, pred, None)})
+
+
+def test_gt_without_evaluable_rows_is_an_error() -> None:
+    gt = _two_objects()
+    gt.scores[:] = 0
+    with pytest.raises(AmotError, match="no evaluable rows"):
+        evaluate_tables({"s": (gt, gt, None)})
+    with pytest.raises(AmotError, match="ground truth is empty"):
+        evaluate_tables({"s": (MotTable.empty(), gt, None)})
