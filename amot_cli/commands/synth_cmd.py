@@ -1,0 +1,52 @@
+"""``amot synth``: render synthetic UAV sequences with ground truth (MOTChallenge layout)."""
+from __future__ import annotations
+
+import time
+
+import click
+
+from amot_cli.errors import AmotError
+from amot_cli.synth.presets import PRESETS
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'1280x720' -> (1280, 720) (width x height)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise AmotError(f"bad size {text!r}: expected WIDTHxHEIGHT such as 1280x720") from None
+    if w < 64 or h < 64 or w % 2 or h % 2:
+        raise AmotError(f"bad size {text!r}: width and height must be even and >= 64")
+    return w, h
+
+
+@click.command("synth")
+@click.argument("out_dir", type=click.Path(file_okay=False))
+@click.option("--num-seqs", type=click.IntRange(1), default=1, show_default=True)
+@click.option("--frames", type=click.IntRange(1), default=150, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--size", default="1280x720", show_default=True, help="WIDTHxHEIGHT in pixels.")
+@click.option("--fps", type=click.FloatRange(1, 240), default=30.0, show_default=True)
+@click.option("--preset", type=click.Choice(sorted(PRESETS)), default="uav", show_default=True)
+@click.option("--video/--no-video", default=False, help="Also write OUT_DIR/<seq>.mp4 (H.264).")
+@click.option("--overwrite", is_flag=True, help="Replace existing sequences of the same name.")
+@click.option("--quiet", is_flag=True)
+def synth(out_dir: str, num_seqs: int, frames: int, seed: int, size: str, fps: float, preset: str,
+          video: bool, overwrite: bool, quiet: bool) -> None:
+    """Render synthetic UAV sequences with ground truth into OUT_DIR.
+
+    Each sequence is OUT_DIR/<seq>/img1/*.jpg + gt/gt.txt + seqinfo.ini. The same seed gives
+    identical output.
+    """
+    from amot_cli.synth.writer import write_sequences
+
+    wh = parse_size(size)
+    t0 = time.perf_counter()
+    written = write_sequences(out_dir, num_seqs, frames, seed, preset, wh, fps, video, overwrite)
+    dt = time.perf_counter() - t0
+    if not quiet:
+        for seq in written:
+            click.echo(f"{seq.path}  {seq.frames} frames, {seq.objects} identities"
+                       + (f", video {seq.video}" if seq.video else ""))
+        total = sum(s.frames for s in written)
+        click.echo(f"{total} frames in {dt:.1f} s ({total / max(dt, 1e-9):.1f} frames/s)")

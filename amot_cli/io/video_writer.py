@@ -1,0 +1,80 @@
+"""H.264 (yuv420p, +faststart) mp4 writing through the ffmpeg bundled by imageio-ffmpeg.
+
+OpenCV's pip wheel cannot encode H.264, and its ``mp4v`` files do not play in browsers, so we
+pipe raw BGR frames into imageio-ffmpeg's ffmpeg (``libx264``). The file is written under a
+temporary name in the target folder and renamed on :meth:`H264Writer.close`; :meth:`abort`
+(or an exception inside ``with``) removes it, so a half-written video never appears.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from amot_cli.errors import AmotError
+
+
+class H264Writer:
+    """Write (H, W, 3) BGR uint8 frames of one size to ``path`` at ``fps``."""
+
+    def __init__(self, path: str | os.PathLike[str], fps: float, crf: int = 23, preset: str = "veryfast",
+                 threads: int = 1) -> None:
+        self.path = Path(path)
+        self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        self.fps, self.crf, self.preset, self.threads = float(fps), crf, preset, threads
+        self._gen = None
+        self._size: tuple[int, int] | None = None
+        self.frames = 0
+
+    def _open(self, width: int, height: int) -> None:
+        try:
+            import imageio_ffmpeg
+        except ImportError:  # pragma: no cover - a declared dependency
+            raise AmotError("video output needs imageio-ffmpeg: pip install imageio-ffmpeg") from None
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._size = (width, height)
+        self._gen = imageio_ffmpeg.write_frames(
+            str(self.tmp), (width, height), fps=self.fps, codec="libx264", pix_fmt_in="bgr24",
+            pix_fmt_out="yuv420p", macro_block_size=2, quality=None, bitrate=None,
+            output_params=["-crf", str(self.crf), "-preset", self.preset, "-movflags", "+faststart",
+                           "-threads", str(self.threads)],
+            ffmpeg_log_level="error")
+        self._gen.send(None)
+
+    def write(self, frame_bgr: NDArray[np.uint8]) -> None:
+        h, w = frame_bgr.shape[:2]
+        if self._gen is None:
+            self._open(w, h)
+        elif (w, h) != self._size:
+            raise AmotError(f"{self.path.name}: frame size changed from {self._size} to {(w, h)}")
+        self._gen.send(np.ascontiguousarray(frame_bgr))
+        self.frames += 1
+
+    def close(self) -> None:
+        """Finish the file and move it into place."""
+        if self._gen is None:
+            return
+        gen, self._gen = self._gen, None
+        gen.close()
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        """Stop writing and delete the partial file."""
+        gen, self._gen = self._gen, None
+        if gen is not None:
+            try:
+                gen.close()
+            except Exception:  # noqa: BLE001 - the partial file is removed either way
+                pass
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "H264Writer":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
