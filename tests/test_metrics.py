@@ -156,3 +156,10 @@ def test_gt_without_evaluable_rows_is_an_error() -> None:
         evaluate_tables({"s": (gt, gt, None)})
     with pytest.raises(AmotError, match="ground truth is empty"):
         evaluate_tables({"s": (MotTable.empty(), gt, None)})
+
+
+def test_golden_mot17_preprocessing() -> None:
+    report = evaluate(FIXTURES / "mot17", FIXTURES / "mot_pred" / "TUD-Stadtmitte.txt",
+                      fmt="mot17")
+    assert report.classes == ("pedestrian",)
+    _assert_same(report.overall, GOLDEN["mot17"]["sequences"]["TUD-Stadtmitte"], "mot17")
