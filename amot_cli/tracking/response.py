@@ -5,9 +5,10 @@ the (M x D) @ (D x HW) product; its argmax along the cells gives each query's pe
 mapped to image pixels (sub-cell ``reg`` offset and letterbox undone) by
 ``ReidFrame.cells_to_image``. float32 throughout (float16 has no BLAS path in NumPy).
 
-The product is computed over column blocks of ``block_cells`` cells so the (M, block)
-similarity tile stays in cache; the result is identical to one full matmul + argmax
-(ties resolve to the lowest flat index in both).
+The product is computed over column blocks so the (M, block) similarity tile stays in
+cache (about ``TILE_FLOATS`` floats, at least ``MIN_BLOCK_CELLS`` cells: few queries -> one
+call, fewer BLAS calls also means fewer thread hand-offs when the cores are contended); the
+result is identical to one full matmul + argmax (ties resolve to the lowest flat index).
 """
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from numpy.typing import NDArray
 
 from amot_cli.detections import ReidFrame
 
-BLOCK_CELLS = 2048
+TILE_FLOATS = 1 << 19
+MIN_BLOCK_CELLS = 2048
 
 
 @dataclass
@@ -44,7 +46,8 @@ class Peaks:
 
 
 def argmax_cells(queries_md: NDArray[np.floating], reid_map_dhw: NDArray[np.float32],
-                 block_cells: int = BLOCK_CELLS) -> tuple[NDArray[np.intp], NDArray[np.float32]]:
+                 block_cells: int | None = None
+                 ) -> tuple[NDArray[np.intp], NDArray[np.float32]]:
     """Flat argmax cell (M,) and peak similarity (M,) of (M, D) queries over a (D, HW) map."""
     q = np.ascontiguousarray(queries_md, dtype=np.float32)
     m = q.shape[0]
@@ -53,6 +56,8 @@ def argmax_cells(queries_md: NDArray[np.floating], reid_map_dhw: NDArray[np.floa
         raise ValueError(f"query dim {q.shape[1]} != ReID map dim {reid_map_dhw.shape[0]}")
     if m == 0 or hw == 0:
         return np.zeros(m, np.intp), np.full(m, -np.inf, np.float32)
+    if block_cells is None:
+        block_cells = max(MIN_BLOCK_CELLS, TILE_FLOATS // m)
     best = np.full(m, -np.inf, np.float32)
     cells = np.zeros(m, np.intp)
     rows = np.arange(m)

@@ -173,8 +173,7 @@ class Tracker:
     def _stack(self, dets: Detections, reid: ReidFrame | None) -> _Frame:
         """Predict all tracks (one vectorised Kalman step) and compute both response sets."""
         cfg, tracks = self.config, self.tracks
-        dim = dets.embeddings.shape[1] if len(dets) else (
-            tracks[0].curr_emb.shape[0] if tracks else 0)
+        dim = tracks[0].curr_emb.shape[0] if tracks else dets.embeddings.shape[1]
         with self._clock("kalman"):
             means = np.stack([t.mean for t in tracks]) if tracks else np.zeros((0, 8))
             covs = np.stack([t.cov for t in tracks]) if tracks else np.zeros((0, 8, 8))
