@@ -1,0 +1,144 @@
+"""``amot info [MODEL]``: a contract model's metadata, graph signature and the onnxruntime set-up."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+QUANT_OPS = ("QuantizeLinear", "DequantizeLinear", "QLinearConv", "QLinearMatMul", "ConvInteger",
+             "MatMulInteger", "DynamicQuantizeLinear")
+
+
+def _shape(dims: list[Any]) -> list[int | str]:
+    """onnxruntime dims (int, symbolic str, or None) -> JSON-friendly list."""
+    return [d if isinstance(d, int) else (str(d) if d else "?") for d in dims]
+
+
+def _graph_facts(path: Path) -> dict[str, Any] | None:
+    """Opset per domain and quantisation op counts via ``onnx`` (None if it is not installed)."""
+    try:
+        import onnx
+    except ImportError:
+        return None
+    try:
+        model = onnx.load(str(path), load_external_data=False)
+    except Exception:  # noqa: BLE001 - onnxruntime already accepted the file; just skip the facts
+        return None
+    opset = {(imp.domain or "ai.onnx"): int(imp.version) for imp in model.opset_import}
+    counts: dict[str, int] = {}
+    for node in model.graph.node:
+        if node.op_type in QUANT_OPS:
+            counts[node.op_type] = counts.get(node.op_type, 0) + 1
+    return {"opset": opset, "quant_ops": counts, "nodes": len(model.graph.node)}
+
+
+def model_info(model: str | None) -> dict[str, Any]:
+    """Everything ``amot info`` reports, as a JSON-serialisable dict (sizes in bytes)."""
+    import onnxruntime as ort
+
+    from amot_cli.detect.onnx_model import OnnxDetector, available_providers
+
+    if model is None:
+        from amot_cli.detect.onnx_model import default_model_path
+        from amot_cli.errors import AmotError
+
+        try:
+            model = str(default_model_path())
+        except AmotError as exc:
+            raise AmotError(str(exc).replace("pass --model", "pass a MODEL path")) from None
+    det = OnnxDetector(model, threads=1)
+    meta = det.meta
+    facts = _graph_facts(det.path)
+    info: dict[str, Any] = {
+        "path": str(det.path.resolve()),
+        "size_bytes": det.path.stat().st_size,
+        "metadata": {
+            "contract": meta.contract,
+            "input_size": list(meta.input_hw),
+            "stride": meta.stride,
+            "classes": [{"name": n, "visdrone_id": c} for n, c in zip(meta.classes, meta.category_ids)],
+            "hm_sigmoid": meta.hm_sigmoid,
+            "wh_format": meta.wh_format,
+            "channel_order": meta.channel_order,
+            "input_scale": meta.input_scale,
+            "input_mean": list(meta.input_mean),
+            "input_std": list(meta.input_std),
+            "pad_value": meta.pad_value,
+            "reid_dim": meta.reid_dim,
+            "source": meta.source,
+            "other": dict(meta.extra),
+        },
+        "inputs": [{"name": i.name, "shape": _shape(i.shape), "type": i.type}
+                   for i in det.session.get_inputs()],
+        "outputs": [{"name": o.name, "shape": _shape(o.shape), "type": o.type}
+                    for o in det.session.get_outputs()],
+        "opset": facts["opset"] if facts else None,
+        "int8": bool(facts["quant_ops"].get("QuantizeLinear") or facts["quant_ops"].get("QLinearConv"))
+        if facts else None,
+        "quant_ops": facts["quant_ops"] if facts else None,
+        "onnxruntime": {"version": ort.__version__, "providers": available_providers()},
+    }
+    return info
+
+
+def _fmt_bytes(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return str(n)
+
+
+def _fmt_shape(shape: list[int | str]) -> str:
+    return "[" + ", ".join(str(d) for d in shape) + "]"
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """The human-readable text of :func:`model_info`'s dict."""
+    m = info["metadata"]
+    rows: list[tuple[str, str]] = [
+        ("model", info["path"]),
+        ("size", _fmt_bytes(info["size_bytes"])),
+        ("contract", str(m["contract"])),
+        ("input size", f"{m['input_size'][0]}x{m['input_size'][1]} (HxW)"),
+        ("stride", str(m["stride"])),
+        ("classes", ", ".join(f"{c['name']} ({c['visdrone_id']})" for c in m["classes"])
+         + "   [VisDrone category ids]"),
+        ("hm_sigmoid", "true" if m["hm_sigmoid"] else "false"),
+        ("wh_format", m["wh_format"]),
+        ("channel order", m["channel_order"]),
+        ("normalisation", f"images = (pixels * {m['input_scale']:.6g} - {m['input_mean']}) / {m['input_std']}"),
+        ("pad value", f"{m['pad_value']:g}"),
+        ("reid_dim", str(m["reid_dim"])),
+        ("source", m["source"] or "(not recorded)"),
+    ]
+    rows += [(f"meta {k}", v) for k, v in sorted(m["other"].items())]
+    rows += [("input" if k == 0 else "", f"{i['name']} {_fmt_shape(i['shape'])} {i['type']}")
+             for k, i in enumerate(info["inputs"])]
+    rows += [("outputs" if k == 0 else "", f"{o['name']} {_fmt_shape(o['shape'])} {o['type']}")
+             for k, o in enumerate(info["outputs"])]
+    if info["opset"] is not None:
+        rows.append(("opset", ", ".join(f"{v}" if d == "ai.onnx" else f"{d} {v}"
+                                        for d, v in sorted(info["opset"].items()))))
+    if info["int8"] is not None:
+        ops = ", ".join(f"{n} x{c}" for n, c in sorted(info["quant_ops"].items()))
+        rows.append(("int8 quantised", f"yes ({ops})" if info["int8"] else "no"))
+    ort = info["onnxruntime"]
+    rows.append(("onnxruntime", ort["version"]))
+    rows.append(("providers", ", ".join(ort["providers"])))
+    width = max(len(k) for k, _ in rows) + 2
+    return "\n".join(f"{k + ':' if k else '':<{width}}{v}" for k, v in rows)
+
+
+@click.command("info")
+@click.argument("model", required=False, type=click.Path(dir_okay=False, path_type=str))
+@click.option("--json", "as_json", is_flag=True, help="Print the same information as JSON.")
+def info(model: str | None, as_json: bool) -> None:
+    """Show MODEL's amot metadata, inputs/outputs, opset, quantisation and onnxruntime providers.
+
+    MODEL defaults to the bundled model (models/amot-synth-s-int8.onnx).
+    """
+    data = model_info(model)
+    click.echo(json.dumps(data, indent=2) if as_json else format_info(data))
