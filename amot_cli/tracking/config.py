@@ -33,10 +33,10 @@ class TrackerConfig:
     for that class. New tracks need ``score >= new_track_thresh``.
 
     Stage 1 (``stage1_thresh``): confirmed Tracked+Lost tracks vs high dets by
-    C_uni (form ``cost_form``) when ``amc`` is on. With ``amc`` off the stage-1 cost is
-    C_App = max(0, 1 - cos(smoothed track embedding, det embedding)) -- what every C_uni form
-    would reduce to if the AMC factor were absent from the appearance term -- optionally
-    passed through FairMOT's Kalman gate (``motion_gate``).
+    C_uni (form ``cost_form``) when ``amc`` is on. With ``amc`` off (or no ReID map) the
+    stage-1 cost is C_App = max(0, 1 - cos(smoothed track embedding, det embedding)) -- form 1
+    with C_AMC = 0, the paper's baseline -- for every ``cost_form``. ``motion_gate`` passes the
+    stage-1 cost through FairMOT's Kalman gate (``costs.fuse_motion``); on in the baseline.
     Stage 2 (``stage2_thresh``): unmatched tracks vs remaining high dets by 1 - IoU.
     Stage 3 (``stage3_thresh``): remaining Tracked tracks vs low dets by 1 - IoU.
     Unconfirmed (``unconfirmed_thresh``): (1 - IoU) * C_AMC (1 - IoU with AMC off).
