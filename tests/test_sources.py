@@ -241,3 +241,11 @@ def test_duplicate_names_and_same_path(video: Path, tmp_path: Path) -> None:
     assert failures == []
     assert [s.name for s in sources] == ["clip", "clip-b"]
     assert len({s.name for s in sources}) == len(sources)
+
+
+def test_frame_read_error_pickles() -> None:
+    import pickle
+
+    err = pickle.loads(pickle.dumps(FrameReadError("seq", 7, "truncated")))
+    assert (err.source, err.frame, str(err)) == ("seq", 7, "seq: frame 7: truncated")
+    assert isinstance(err, AmotError)

@@ -59,6 +59,9 @@ class FrameReadError(AmotError):
         self.frame = frame
         self.reason = reason
 
+    def __reduce__(self) -> tuple[type, tuple[str, int, str]]:  # picklable across processes
+        return (type(self), (self.source, self.frame, self.reason))
+
 
 def natural_key(name: str) -> list[object]:
     """Sort key that orders 'f2' before 'f10' (digit runs compare as numbers)."""
@@ -198,15 +201,11 @@ class FrameSource:
 
 
 def _looks_like_text(head: bytes) -> bool:
-    if not head:
-        return True
-    if b"\x00" in head:
-        return False
+    """Empty, or NUL-free valid UTF-8 (a renamed text file, never a container)."""
     try:
-        head.decode("utf-8")
+        return not head or (b"\x00" not in head and bool(head.decode("utf-8")))
     except UnicodeDecodeError:
         return False
-    return True
 
 
 def open_video(path: Path) -> FrameSource:
@@ -245,11 +244,11 @@ def _read_seqinfo(ini: Path) -> dict[str, str]:
     return {k.lower(): v.strip() for k, v in section.items()}
 
 
-def _int_or_none(text: str | None) -> int | None:
+def _number(text: str | None, default: float | None = None) -> float | None:
     try:
-        return int(float(text)) if text else None
+        return float(text) if text else default
     except ValueError:
-        return None
+        return default
 
 
 def _first_size(images: Sequence[Path]) -> tuple[int, int] | None:
@@ -268,13 +267,10 @@ def open_mot(folder: Path) -> FrameSource:
         images = [p for p in images if p.suffix.lower() == ext] or images
     if not images:
         raise AmotError(f"{folder}: no image frames found in {im_dir}")
-    length = _int_or_none(info.get("seqlength"))
-    num = length if length and length > 0 else len(images)
-    try:
-        fps = float(info.get("framerate", "") or 30.0)
-    except ValueError:
-        fps = 30.0
-    w, h = _int_or_none(info.get("imwidth")), _int_or_none(info.get("imheight"))
+    length = int(_number(info.get("seqlength"), 0) or 0)
+    num = length if length > 0 else len(images)
+    fps = _number(info.get("framerate"), 30.0) or 30.0
+    w, h = (int(_number(info.get(k), 0) or 0) for k in ("imwidth", "imheight"))
     gt = folder / "gt" / "gt.txt"
     return FrameSource(name=folder.name, path=folder, kind="mot", fps=fps if fps > 0 else 30.0,
                        num_frames=num, size=(w, h) if w and h else _first_size(images),
@@ -309,6 +305,11 @@ def _sequence_kind(folder: Path) -> str | None:
     return "visdrone" if folder.parent.name == "sequences" else "images"
 
 
+def _is_mot_imdir(folder: Path) -> bool:
+    ini = folder.parent / "seqinfo.ini"
+    return bool(folder.name) and ini.is_file() and _read_seqinfo(ini).get("imdir", "img1") == folder.name
+
+
 def open_source(path: str | Path) -> FrameSource:
     """Open one sequence: a video file, an image folder, a MOTChallenge or VisDrone sequence.
 
@@ -319,8 +320,7 @@ def open_source(path: str | Path) -> FrameSource:
     if not p.exists():
         raise AmotError(f"{p}: no such file or folder")
     if p.is_dir():
-        if p.name and (p.parent / "seqinfo.ini").is_file() and \
-                _read_seqinfo(p.parent / "seqinfo.ini").get("imdir", "img1") == p.name:
+        if _is_mot_imdir(p):
             return open_mot(p.parent)  # the imDir of a MOT sequence: the sequence itself
         kind = _sequence_kind(p)
         if kind == "mot":
@@ -336,12 +336,8 @@ def open_source(path: str | Path) -> FrameSource:
 def _expand_folder(folder: Path, depth: int, found: list[FrameSource],
                    failures: list[tuple[str, str]]) -> None:
     """Add the sequences in ``folder`` (itself one, or a batch folder searched ``depth`` deep)."""
-    kind = _sequence_kind(folder)
-    if kind is not None:
-        try:
-            found.append(open_mot(folder) if kind == "mot" else open_image_folder(folder, kind))
-        except AmotError as exc:
-            failures.append((str(folder), str(exc)))
+    if _sequence_kind(folder) is not None or _is_mot_imdir(folder):
+        _try_open(folder, found, failures)
         return
     if depth <= 0:
         return
@@ -357,10 +353,14 @@ def _expand_folder(folder: Path, depth: int, found: list[FrameSource],
         if entry.is_dir():
             _expand_folder(child, depth - 1, found, failures)
         elif child.suffix.lower() in VIDEO_EXTS:
-            try:
-                found.append(open_video(child))
-            except AmotError as exc:
-                failures.append((str(child), str(exc)))
+            _try_open(child, found, failures)
+
+
+def _try_open(path: Path, found: list[FrameSource], failures: list[tuple[str, str]]) -> None:
+    try:
+        found.append(open_source(path))
+    except AmotError as exc:
+        failures.append((str(path), str(exc)))
 
 
 def _parent_label(src: FrameSource) -> str:
@@ -420,20 +420,9 @@ def discover_sources(inputs: Sequence[str]) -> tuple[list[FrameSource], list[tup
             if not p.exists():
                 failures.append((text, f"{p}: no such file or folder"))
             elif p.is_dir():
-                if (p.parent / "seqinfo.ini").is_file() or _sequence_kind(p) is not None:
-                    try:
-                        found.append(open_source(p))
-                    except AmotError as exc:
-                        failures.append((str(p), str(exc)))
-                else:
-                    _expand_folder(p, _MAX_DEPTH, found, failures)
-            elif len(paths) > 1 and p.suffix.lower() not in VIDEO_EXTS:
-                continue  # a glob also matched non-video files (e.g. clips/*): skip them
-            else:
-                try:
-                    found.append(open_source(p))
-                except AmotError as exc:
-                    failures.append((str(p), str(exc)))
+                _expand_folder(p, _MAX_DEPTH, found, failures)
+            elif len(paths) == 1 or p.suffix.lower() in VIDEO_EXTS:  # a glob's other files: skipped
+                _try_open(p, found, failures)
         if len(found) == n_found and len(failures) == n_fail:
             failures.append((text, f"no video or image frames found in {text}"))
     unique: dict[tuple[str, str], FrameSource] = {}
