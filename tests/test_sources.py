@@ -249,3 +249,12 @@ def test_frame_read_error_pickles() -> None:
     err = pickle.loads(pickle.dumps(FrameReadError("seq", 7, "truncated")))
     assert (err.source, err.frame, str(err)) == ("seq", 7, "seq: frame 7: truncated")
     assert isinstance(err, AmotError)
+
+
+def test_non_ascii_paths(video: Path, tmp_path: Path) -> None:
+    folder = _images(tmp_path / "vidéo" / "séquence 帧", 2)
+    assert [n for n, _ in open_source(folder).frames()] == [1, 2]
+    clip = tmp_path / "vidéo" / "клип.mp4"
+    shutil.copy(video, clip)
+    src = open_source(clip)
+    assert src.name == "клип" and next(iter(src.frames()))[0] == 1
