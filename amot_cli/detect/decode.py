@@ -1,0 +1,76 @@
+"""Decode JDE head maps into detections and the dense ReID frame (NumPy, FairMOT rules).
+
+sigmoid (if the model did not) -> 3x3 max-pool NMS -> top-K over classes and cells ->
+centre = cell + reg, box = centre -/+ wh/2 (or ltrb) -> x stride -> undo the letterbox.
+Each detection's embedding is the L2-normalised ReID map at its centre cell.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from amot_cli.detect.model_meta import ModelMeta
+from amot_cli.detect.preprocess import Letterbox
+from amot_cli.detections import Detections, ReidFrame
+
+_KERNEL = np.ones((3, 3), np.uint8)
+
+
+def peak_nms(heat_chw: NDArray[np.float32]) -> NDArray[np.float32]:
+    """(C, H, W) heatmap -> same, with every cell that is not a 3x3 local maximum set to 0."""
+    pooled = np.stack([cv2.dilate(c, _KERNEL) for c in heat_chw])
+    return np.where(pooled == heat_chw, heat_chw, 0.0).astype(np.float32, copy=False)
+
+
+def normalise_columns(reid_dn: NDArray[np.float32]) -> NDArray[np.float32]:
+    """(D, N) -> (D, N) with unit-L2 columns (zero columns stay zero), in place on float32."""
+    norms = np.sqrt(np.einsum("dn,dn->n", reid_dn, reid_dn))
+    np.maximum(norms, 1e-12, out=norms)
+    reid_dn /= norms
+    return reid_dn
+
+
+def decode_heads(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterbox,
+                 image_hw: tuple[int, int], min_score: float = 0.1, top_k: int = 200,
+                 class_mask: NDArray[np.bool_] | None = None) -> tuple[Detections, ReidFrame]:
+    """Model outputs (NCHW, batch 1) -> (detections in image px, ReID frame for AMC).
+
+    image_hw: (H, W) of the original frame, for clipping. class_mask: (C,) bool of hm channels
+    to keep (None = all).
+    """
+    hm = outputs["hm"][0]
+    if not meta.hm_sigmoid:
+        hm = 1.0 / (1.0 + np.exp(-hm))
+    if class_mask is not None:
+        hm = hm * class_mask[:, None, None]
+    c, h, w = hm.shape
+    peaks = peak_nms(np.ascontiguousarray(hm, dtype=np.float32)).reshape(-1)
+    cand = np.flatnonzero(peaks > min_score)
+    if len(cand) > top_k:
+        cand = cand[np.argpartition(-peaks[cand], top_k - 1)[:top_k]]
+    cand = cand[np.argsort(-peaks[cand], kind="stable")]
+    scores = peaks[cand]
+    channel, cell = np.divmod(cand, h * w)
+    ys, xs = np.divmod(cell, w)
+    reg = outputs["reg"][0].reshape(2, -1).astype(np.float32, copy=False)
+    size = outputs["wh"][0].reshape(outputs["wh"].shape[1], -1)[:, cell]
+    cx, cy = xs + reg[0, cell], ys + reg[1, cell]
+    if meta.wh_format == "ltrb":
+        x1, y1, x2, y2 = cx - size[0], cy - size[1], cx + size[2], cy + size[3]
+    else:
+        x1, y1, x2, y2 = cx - size[0] / 2, cy - size[1] / 2, cx + size[0] / 2, cy + size[1] / 2
+    s = meta.stride
+    corners = np.stack([x1 * s, y1 * s, x2 * s, y2 * s], 1).reshape(-1, 2, 2)
+    boxes = lb.input_to_image(corners).reshape(-1, 4)
+    ih, iw = image_hw
+    np.clip(boxes[:, 0::2], 0, iw, out=boxes[:, 0::2])
+    np.clip(boxes[:, 1::2], 0, ih, out=boxes[:, 1::2])
+    valid = (boxes[:, 2] - boxes[:, 0] > 0.5) & (boxes[:, 3] - boxes[:, 1] > 0.5)
+    reid = normalise_columns(np.array(outputs["id"][0].reshape(outputs["id"].shape[1], -1),
+                                      dtype=np.float32))
+    cats = np.asarray(meta.category_ids, np.int32)[channel]
+    dets = Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32), cats[valid],
+                      np.ascontiguousarray(reid[:, cell[valid]].T))
+    frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y)
+    return dets, frame

@@ -1,0 +1,146 @@
+"""Run a contract ONNX model (SPEC "The ONNX model contract") with onnxruntime.
+
+:class:`OnnxDetector` reads everything it needs from the model file's metadata, checks the
+outputs, and exposes the three stages separately (pre-process, network, decode) so a
+pipeline can time each.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from amot_cli.detect.decode import decode_heads
+from amot_cli.detect.model_meta import REQUIRED_OUTPUTS, VISDRONE_CATEGORY, ModelMeta
+from amot_cli.detect.preprocess import Letterbox, preprocess
+from amot_cli.detections import Detections, ReidFrame
+from amot_cli.errors import AmotError
+
+DEFAULT_MODEL_NAME = "amot-synth-s-int8.onnx"
+
+
+def model_dirs() -> list[Path]:
+    """Where bundled models are looked for: $AMOT_MODEL_DIR, the source tree's ``models/``, and
+    ``<prefix>/share/amot/models`` (where a wheel installs them)."""
+    dirs = [Path(os.environ["AMOT_MODEL_DIR"])] if os.environ.get("AMOT_MODEL_DIR") else []
+    dirs.append(Path(__file__).resolve().parents[2] / "models")
+    dirs.append(Path(sys.prefix) / "share" / "amot" / "models")
+    return dirs
+
+
+def default_model_path(name: str = DEFAULT_MODEL_NAME) -> Path:
+    """The bundled default model (int8); a one-line error if the install lacks it."""
+    for d in model_dirs():
+        if (d / name).is_file():
+            return d / name
+    raise AmotError(f"bundled model {name} not found (looked in {', '.join(map(str, model_dirs()))}); "
+                    "pass --model")
+
+
+def available_providers() -> list[str]:
+    import onnxruntime as ort
+
+    return list(ort.get_available_providers())
+
+
+def resolve_providers(names: list[str] | None) -> list[str]:
+    """User provider names ('cpu', 'cuda', or full names) -> onnxruntime provider list."""
+    avail = available_providers()
+    if not names:
+        return ["CPUExecutionProvider"]
+    alias = {"cpu": "CPUExecutionProvider", "cuda": "CUDAExecutionProvider",
+             "tensorrt": "TensorrtExecutionProvider", "coreml": "CoreMLExecutionProvider",
+             "openvino": "OpenVINOExecutionProvider", "dml": "DmlExecutionProvider"}
+    out = []
+    for n in names:
+        full = alias.get(n.lower(), n)
+        if full not in avail:
+            raise AmotError(f"onnxruntime provider {n!r} is not available here (available: {', '.join(avail)})")
+        out.append(full)
+    if "CPUExecutionProvider" not in out:
+        out.append("CPUExecutionProvider")
+    return out
+
+
+def parse_hw(text: str) -> tuple[int, int]:
+    """'384x672' -> (384, 672) (height x width), both multiples of 32."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise AmotError(f"bad input size {text!r}: expected HEIGHTxWIDTH such as 608x1088") from None
+    if h <= 0 or w <= 0 or h % 32 or w % 32:
+        raise AmotError(f"bad input size {text!r}: height and width must be positive multiples of 32")
+    return h, w
+
+
+class OnnxDetector:
+    """A contract model in an onnxruntime session.
+
+    input_hw: override of the letterbox size (H, W); class_names: keep only these ``hm`` classes.
+    """
+
+    def __init__(self, model_path: str | os.PathLike[str] | None = None, providers: list[str] | None = None,
+                 threads: int | None = None, input_hw: tuple[int, int] | None = None,
+                 min_score: float = 0.1, top_k: int = 200, class_names: list[str] | None = None) -> None:
+        import onnxruntime as ort
+
+        path = Path(model_path) if model_path else default_model_path()
+        if not path.is_file():
+            raise AmotError(f"{path}: model file not found")
+        opts = ort.SessionOptions()
+        opts.log_severity_level = 3
+        if threads:
+            opts.intra_op_num_threads = int(threads)
+            opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=resolve_providers(providers))
+        except AmotError:
+            raise
+        except Exception as exc:  # onnxruntime raises its own exception types for bad files
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise AmotError(f"{path}: not a usable ONNX model ({first[:200]})") from None
+        self.path = path
+        self.meta = ModelMeta.from_props(dict(self.session.get_modelmeta().custom_metadata_map), str(path))
+        outputs = {o.name for o in self.session.get_outputs()}
+        missing = [n for n in REQUIRED_OUTPUTS if n not in outputs]
+        if missing:
+            raise AmotError(f"{path}: model lacks the contract output(s) {', '.join(missing)}")
+        inputs = self.session.get_inputs()
+        if len(inputs) != 1 or inputs[0].name != "images":
+            raise AmotError(f"{path}: the model must have one input named 'images'")
+        self.input_hw = input_hw or self.meta.input_hw
+        fixed = inputs[0].shape[2:]
+        if input_hw and all(isinstance(d, int) for d in fixed) and tuple(fixed) != tuple(input_hw):
+            raise AmotError(f"{path}: the model has a fixed input size {fixed[0]}x{fixed[1]}")
+        self.min_score, self.top_k = min_score, top_k
+        self.class_mask = None
+        if class_names:
+            unknown = [c for c in class_names if c not in self.meta.classes]
+            if unknown:
+                raise AmotError(f"class(es) {', '.join(unknown)} not in the model's classes "
+                                f"({', '.join(self.meta.classes)})")
+            self.class_mask = np.array([c in class_names for c in self.meta.classes])
+        self._meta_run = ModelMeta(**{**self.meta.__dict__, "input_hw": self.input_hw})
+
+    @property
+    def category_ids(self) -> list[int]:
+        return [VISDRONE_CATEGORY.get(c, 11) for c in self.meta.classes]
+
+    def preprocess(self, image_bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float32], Letterbox]:
+        return preprocess(image_bgr, self._meta_run)
+
+    def run(self, tensor: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
+        values = self.session.run(list(REQUIRED_OUTPUTS), {"images": tensor})
+        return dict(zip(REQUIRED_OUTPUTS, values))
+
+    def decode(self, outputs: dict[str, NDArray[np.float32]], lb: Letterbox,
+               image_hw: tuple[int, int]) -> tuple[Detections, ReidFrame]:
+        return decode_heads(outputs, self.meta, lb, image_hw, self.min_score, self.top_k, self.class_mask)
+
+    def detect(self, image_bgr: NDArray[np.uint8]) -> tuple[Detections, ReidFrame]:
+        """One frame (H, W, 3) BGR -> (detections, ReID frame)."""
+        tensor, lb = self.preprocess(image_bgr)
+        return self.decode(self.run(tensor), lb, image_bgr.shape[:2])

@@ -1,0 +1,85 @@
+"""Detection average precision at IoU 0.5 (AP50), per class, VOC all-point interpolation.
+
+Used to validate detection models on synthetic ground truth. Ground-truth rows whose flag
+(conf column) is 0 are "difficult": a detection matched to one counts neither as a true nor
+a false positive, and they are not in the recall denominator (PASCAL VOC's rule).
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def iou_xyxy(a: NDArray[np.floating], b: NDArray[np.floating]) -> NDArray[np.float64]:
+    """(N, 4) x (M, 4) boxes x1 y1 x2 y2 -> (N, M) IoU."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    ix1, iy1 = np.maximum(a[:, None, 0], b[None, :, 0]), np.maximum(a[:, None, 1], b[None, :, 1])
+    ix2, iy2 = np.minimum(a[:, None, 2], b[None, :, 2]), np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(ix2 - ix1, 0, None) * np.clip(iy2 - iy1, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-12)
+
+
+def average_precision(recall: NDArray[np.float64], precision: NDArray[np.float64]) -> float:
+    """Area under the monotone precision envelope (VOC 2010+ all-point interpolation)."""
+    r = np.concatenate([[0.0], recall, [1.0]])
+    p = np.concatenate([[0.0], precision, [0.0]])
+    p = np.maximum.accumulate(p[::-1])[::-1]
+    idx = np.flatnonzero(r[1:] != r[:-1])
+    return float(np.sum((r[idx + 1] - r[idx]) * p[idx + 1]))
+
+
+@dataclass
+class APAccumulator:
+    """Feed frames with :meth:`add`; read per-class AP50 with :meth:`result`."""
+
+    iou_threshold: float = 0.5
+    _scores: dict[int, list[float]] = field(default_factory=lambda: defaultdict(list))
+    _tp: dict[int, list[int]] = field(default_factory=lambda: defaultdict(list))  # 1 TP, 0 FP, -1 ignored
+    _num_gt: dict[int, int] = field(default_factory=lambda: defaultdict(int))
+
+    def add(self, det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult) -> None:
+        """One frame. det_*: (N, 4), (N,), (N,); gt_*: (M, 4), (M,), (M,) bool."""
+        det_xyxy, gt_xyxy = np.asarray(det_xyxy).reshape(-1, 4), np.asarray(gt_xyxy).reshape(-1, 4)
+        for cls in np.union1d(np.unique(det_classes), np.unique(gt_classes)).tolist():
+            d = np.flatnonzero(np.asarray(det_classes) == cls)
+            g = np.flatnonzero(np.asarray(gt_classes) == cls)
+            difficult = np.asarray(gt_difficult, bool)[g]
+            self._num_gt[cls] += int((~difficult).sum())
+            d = d[np.argsort(-np.asarray(det_scores)[d], kind="stable")]
+            taken = np.zeros(len(g), bool)
+            ious = iou_xyxy(det_xyxy[d], gt_xyxy[g]) if len(g) else np.zeros((len(d), 0))
+            for k, di in enumerate(d):
+                self._scores[cls].append(float(det_scores[di]))
+                if ious.shape[1] == 0:
+                    self._tp[cls].append(0)
+                    continue
+                cand = np.where(taken, -1.0, ious[k])
+                j = int(np.argmax(cand))
+                if cand[j] >= self.iou_threshold:
+                    taken[j] = True
+                    self._tp[cls].append(-1 if difficult[j] else 1)
+                else:
+                    self._tp[cls].append(0)
+
+    def result(self) -> dict[int, float]:
+        """Class id -> AP50 (classes without non-difficult ground truth are left out)."""
+        out = {}
+        for cls, n_gt in self._num_gt.items():
+            if n_gt == 0:
+                continue
+            scores = np.asarray(self._scores[cls])
+            tp = np.asarray(self._tp[cls])
+            order = np.argsort(-scores, kind="stable")
+            tp = tp[order]
+            tp = tp[tp >= 0]
+            ctp = np.cumsum(tp == 1)
+            cfp = np.cumsum(tp == 0)
+            recall = ctp / n_gt
+            precision = ctp / np.maximum(ctp + cfp, 1)
+            out[cls] = average_precision(recall, precision)
+        return out

@@ -1,0 +1,238 @@
+"""Track one sequence end to end: decode -> detect -> associate -> write.
+
+Three stages overlap in threads joined by bounded queues: a reader decodes frames ahead, the
+main thread runs the network and the tracker (onnxruntime and OpenCV release the GIL), and
+a writer thread draws and encodes the annotated video. Outputs are written under temporary
+names and renamed when complete; an interrupted sequence leaves nothing behind, and a source
+that breaks mid-way keeps what was tracked up to the broken frame.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from amot_cli.detect.onnx_model import OnnxDetector
+from amot_cli.errors import AmotError
+from amot_cli.io.draw import Annotator
+from amot_cli.io.mot_text import MotTable, write_mot, write_visdrone
+from amot_cli.io.sources import FrameReadError, FrameSource
+from amot_cli.io.video_writer import H264Writer
+from amot_cli.tracking.config import TrackerConfig
+from amot_cli.tracking.tracker import Tracker
+
+STAGES = ("decode", "preprocess", "network", "decode_heads", "association", "draw", "encode")
+_END = object()
+
+
+@dataclass
+class TrackOptions:
+    """Per-sequence output options."""
+
+    save_video: bool = True
+    fmt: str = "mot"            # "mot" or "visdrone" result text
+    frame_stride: int = 1       # track frames 1, 1+N, 1+2N, ...
+    max_frames: int | None = None
+    tail_len: int = 20
+    crf: int = 23
+
+
+@dataclass
+class SequenceResult:
+    """What happened to one sequence; ``rows`` is the written result table."""
+
+    name: str
+    source: str
+    kind: str
+    status: str = "ok"                 # ok | partial (source broke mid-way) | failed | interrupted
+    error: str | None = None
+    broke_at_frame: int | None = None
+    frames: int = 0
+    tracks: int = 0
+    wall_s: float = 0.0
+    stage_ms: dict[str, float] = field(default_factory=dict)        # mean ms per frame
+    association_ms: dict[str, float] = field(default_factory=dict)  # tracker steps, mean ms
+    outputs: list[str] = field(default_factory=list)
+    tracked_frames: list[int] = field(default_factory=list)
+    rows: MotTable | None = None
+
+    def to_dict(self) -> dict:
+        fps = {k: round(1000.0 / v, 1) for k, v in self.stage_ms.items() if v > 0}
+        return {"name": self.name, "source": self.source, "kind": self.kind, "status": self.status,
+                "error": self.error, "broke_at_frame": self.broke_at_frame, "frames": self.frames,
+                "tracks": self.tracks, "wall_s": round(self.wall_s, 3),
+                "fps_end_to_end": round(self.frames / self.wall_s, 2) if self.wall_s > 0 else None,
+                "stage_ms": {k: round(v, 3) for k, v in self.stage_ms.items()}, "stage_fps": fps,
+                "association_ms": {k: round(v, 3) for k, v in self.association_ms.items()},
+                "outputs": self.outputs}
+
+
+class _Reader(threading.Thread):
+    """Decodes frames ahead into a bounded queue: items (frame_number, image, decode_s)."""
+
+    def __init__(self, source: FrameSource, opts: TrackOptions, stop: threading.Event) -> None:
+        super().__init__(daemon=True, name=f"decode-{source.name}")
+        self.source, self.opts, self.stop = source, opts, stop
+        self.out: queue.Queue = queue.Queue(maxsize=6)
+
+    def _put(self, item: object) -> bool:
+        while not self.stop.is_set():
+            try:
+                self.out.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def run(self) -> None:
+        frames = self.source.frames(max_frames=self.opts.max_frames, stride=self.opts.frame_stride)
+        try:
+            while not self.stop.is_set():
+                t0 = time.perf_counter()
+                try:
+                    number, image = next(frames)
+                except StopIteration:
+                    break
+                if not self._put((number, image, time.perf_counter() - t0)):
+                    break
+        except Exception as exc:  # noqa: BLE001 - handed to the main thread
+            self._put(exc)
+        finally:
+            frames.close()
+            self._put(_END)
+
+
+class _Writer(threading.Thread):
+    """Draws and encodes annotated frames from a bounded queue."""
+
+    def __init__(self, path: Path, fps: float, opts: TrackOptions) -> None:
+        super().__init__(daemon=True, name=f"encode-{path.stem}")
+        self.video = H264Writer(path, fps, crf=opts.crf)
+        self.annotator = Annotator(opts.tail_len)
+        self.inbox: queue.Queue = queue.Queue(maxsize=6)
+        self.error: BaseException | None = None
+        self.draw_s = self.encode_s = 0.0
+
+    def run(self) -> None:
+        while True:
+            item = self.inbox.get()
+            if item is _END:
+                return
+            if self.error is not None:
+                continue
+            image, tracked, number = item
+            try:
+                t0 = time.perf_counter()
+                self.annotator.draw(image, tracked.ids, tracked.boxes_xyxy, tracked.classes, number)
+                t1 = time.perf_counter()
+                self.video.write(image)
+                self.draw_s += t1 - t0
+                self.encode_s += time.perf_counter() - t1
+            except BaseException as exc:  # noqa: BLE001 - reported by finish()
+                self.error = exc
+
+    def finish(self, keep: bool) -> None:
+        self.inbox.put(_END)
+        self.join()
+        if keep and self.error is None:
+            self.video.close()
+        else:
+            self.video.abort()
+        if keep and self.error is not None:
+            raise AmotError(f"video encoding failed: {self.error}")
+
+
+def _rows(frames: list[np.ndarray], ids: list[np.ndarray], boxes: list[np.ndarray],
+          scores: list[np.ndarray], classes: list[np.ndarray]) -> MotTable:
+    if not ids:
+        return MotTable.empty()
+    xyxy = np.concatenate(boxes).astype(np.float64)
+    n = len(xyxy)
+    return MotTable(np.concatenate(frames).astype(np.int32), np.concatenate(ids).astype(np.int32),
+                    np.c_[xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]], np.concatenate(scores).astype(np.float32),
+                    np.concatenate(classes).astype(np.int32), np.full(n, -1, np.float32))
+
+
+def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerConfig, out_dir: Path,
+                   opts: TrackOptions, progress: Callable[[int, float], None] | None = None) -> SequenceResult:
+    """Track ``source`` into ``out_dir``/<name>.txt (+ .mp4). KeyboardInterrupt propagates after
+    removing partial outputs."""
+    res = SequenceResult(source.name, str(source.path), source.kind)
+    tracker = Tracker(config, frame_rate=source.fps / opts.frame_stride)
+    stop = threading.Event()
+    reader = _Reader(source, opts, stop)
+    writer = _Writer(out_dir / f"{source.name}.mp4", source.fps / opts.frame_stride, opts) if opts.save_video else None
+    totals = dict.fromkeys(STAGES, 0.0)
+    assoc: dict[str, float] = {}
+    cols: tuple[list, list, list, list, list] = ([], [], [], [], [])
+    t_start = time.perf_counter()
+    reader.start()
+    if writer is not None:
+        writer.start()
+    keep = False
+    try:
+        while True:
+            item = reader.out.get()
+            if item is _END:
+                break
+            if isinstance(item, FrameReadError):
+                res.status, res.broke_at_frame, res.error = "partial", item.frame, str(item)
+                continue
+            if isinstance(item, Exception):
+                raise item
+            number, image, decode_s = item
+            t0 = time.perf_counter()
+            tensor, lb = detector.preprocess(image)
+            t1 = time.perf_counter()
+            outputs = detector.run(tensor)
+            t2 = time.perf_counter()
+            dets, reid = detector.decode(outputs, lb, image.shape[:2])
+            t3 = time.perf_counter()
+            tracked = tracker.update(dets, reid, image.shape[:2])
+            t4 = time.perf_counter()
+            for k, v in zip(("decode", "preprocess", "network", "decode_heads", "association"),
+                            (decode_s, t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                totals[k] += v
+            for k, v in tracker.last_timings.items():
+                assoc[k] = assoc.get(k, 0.0) + v
+            m = len(tracked)
+            for col, val in zip(cols, (np.full(m, number), tracked.ids, tracked.boxes_xyxy, tracked.scores,
+                                       tracked.classes)):
+                col.append(val)
+            res.frames += 1
+            res.tracked_frames.append(number)
+            if writer is not None:
+                writer.inbox.put((image, tracked, number))
+            if progress is not None:
+                progress(res.frames, time.perf_counter() - t_start)
+        if res.frames == 0:
+            raise AmotError(res.error or f"{source.path}: no frame could be read")
+        keep = True
+    except BaseException:
+        stop.set()
+        if writer is not None:
+            writer.finish(keep=False)
+        raise
+    finally:
+        stop.set()
+        reader.join(timeout=5)
+    if writer is not None:
+        writer.finish(keep=True)
+        totals["draw"], totals["encode"] = writer.draw_s, writer.encode_s
+        res.outputs.append(str(writer.video.path))
+    table = _rows(*cols)
+    txt = out_dir / f"{source.name}.txt"
+    (write_visdrone if opts.fmt == "visdrone" else write_mot)(txt, table)
+    res.outputs.insert(0, str(txt))
+    res.rows = table
+    res.tracks = int(len(np.unique(table.ids)))
+    res.wall_s = time.perf_counter() - t_start
+    stages = STAGES if writer is not None else STAGES[:5]
+    res.stage_ms = {k: 1000.0 * totals[k] / res.frames for k in stages}
+    res.association_ms = {k: 1000.0 * v / res.frames for k, v in assoc.items()}
+    return res

@@ -1,0 +1,42 @@
+"""A one-line progress bar on stderr: frames, frames/s and ETA per sequence, batch position."""
+from __future__ import annotations
+
+import sys
+import time
+
+
+class ProgressLine:
+    """Redraws ``[k/n] name |#####     | done/total  fps  ETA`` at most every ``interval_s``."""
+
+    def __init__(self, enabled: bool, interval_s: float = 0.25, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.interval_s = interval_s
+        self._last = 0.0
+        self.prefix, self.total = "", None
+
+    def start(self, prefix: str, total: int | None) -> None:
+        self.prefix, self.total, self._last = prefix, total, 0.0
+
+    def update(self, done: int, elapsed_s: float) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < self.interval_s and (self.total is None or done < self.total):
+            return
+        self._last = now
+        fps = done / elapsed_s if elapsed_s > 0 else 0.0
+        if self.total:
+            frac = min(1.0, done / self.total)
+            bar = "#" * int(frac * 24) + " " * (24 - int(frac * 24))
+            eta = (self.total - done) / fps if fps > 0 else 0.0
+            text = f"{self.prefix} |{bar}| {done}/{self.total} {fps:5.1f} fps ETA {int(eta // 60)}:{int(eta % 60):02d}"
+        else:
+            text = f"{self.prefix} {done} frames {fps:5.1f} fps"
+        self.stream.write("\r" + text[:160] + "\033[K")
+        self.stream.flush()
+
+    def end(self) -> None:
+        if self.enabled:
+            self.stream.write("\r\033[K")
+            self.stream.flush()

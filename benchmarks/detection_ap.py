@@ -1,0 +1,98 @@
+"""Detection AP50 per class and network latency of contract ONNX models on synthetic sequences.
+
+    python benchmarks/detection_ap.py --model models/amot-synth-s.onnx --model models/amot-synth-s-int8.onnx \
+        --preset uav --num-seqs 10 --frames 60 --seed 1000
+
+The sequences are exactly those of ``amot synth OUT --preset uav --num-seqs 10 --seed 1000``
+(rendered in memory, JPEG round-trip included). Writes ``benchmarks/results/detection_ap.json``
+and ``.md``. Ground truth too hidden to evaluate (flag 0) is "difficult" (VOC rule).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from amot_cli.detect.model_meta import VISDRONE_NAME
+from amot_cli.detect.onnx_model import OnnxDetector, parse_hw
+from amot_cli.metrics.detection import APAccumulator
+from amot_cli.synth import SyntheticScene, get_preset
+from amot_cli.synth.writer import sequence_seed
+
+VEHICLES = (4, 5, 6, 9)
+
+
+def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
+    cfg = get_preset(preset)
+    for k in range(num_seqs):
+        scene = SyntheticScene(cfg, sequence_seed(seed, k))
+        for _ in range(frames):
+            f = scene.next_frame()
+            ok, buf = cv2.imencode(".jpg", f.image_bgr, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_q])
+            yield cv2.imdecode(buf, cv2.IMREAD_COLOR), f, cfg.min_visibility
+
+
+def evaluate(model: str, frames, threads: int, input_hw) -> dict:
+    det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=0.05)
+    acc = APAccumulator()
+    net_ms = []
+    for image, f, min_vis in frames:
+        tensor, lb = det.preprocess(image)
+        t0 = time.perf_counter()
+        out = det.run(tensor)
+        net_ms.append((time.perf_counter() - t0) * 1000)
+        d, _ = det.decode(out, lb, image.shape[:2])
+        gt = f.boxes_xywh.astype(np.float64)
+        acc.add(d.boxes_xyxy, d.scores, d.classes, np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]], f.classes,
+                f.visibility < min_vis)
+    ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
+    veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
+    return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
+            "ap50_vehicles_mean": round(float(np.mean(veh)), 4) if veh else None,
+            "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", action="append", required=True)
+    ap.add_argument("--preset", default="uav")
+    ap.add_argument("--num-seqs", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--input-size", default=None, help="override HxW")
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/detection_ap"))
+    args = ap.parse_args()
+    frames = list(load_frames(args.preset, args.seed, args.num_seqs, args.frames))
+    hw = parse_hw(args.input_size) if args.input_size else None
+    rows = [evaluate(m, frames, args.threads, hw) for m in args.model]
+    result = {"date": dt.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+              "command": "python " + " ".join(sys.argv), "preset": args.preset, "seed": args.seed,
+              "num_seqs": args.num_seqs, "frames_per_seq": args.frames, "results": rows}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    classes = sorted({c for r in rows for c in r["ap50"]})
+    lines = [f"Detection AP50 on {args.num_seqs} x {args.frames} frames of `--preset {args.preset}` "
+             f"(seed {args.seed}); {result['date']}, {result['machine']}", "",
+             f"`{result['command']}`", "",
+             "| model | input | " + " | ".join(classes) + " | vehicles mean | net ms (median) |",
+             "|---" * (len(classes) + 4) + "|"]
+    for r in rows:
+        lines.append(f"| {Path(r['model']).name} | {r['input_hw'][0]}x{r['input_hw'][1]} | "
+                     + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes)
+                     + f" | {r['ap50_vehicles_mean']:.3f} | {r['net_ms_median']:.1f} |")
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

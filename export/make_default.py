@@ -1,0 +1,54 @@
+"""Export the trained default model to ``models/``: fp32 ONNX + its static int8 twin.
+
+    python -m export.make_default --checkpoint ckpt/synth-s/last.pt --out-dir models
+
+Calibration frames come from ``amot synth`` scenes with seeds disjoint from the validation
+benchmark's (``--calib-seed``, default 7; the benchmark uses 1000+).
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from amot_cli.detect.model_meta import ModelMeta
+from amot_cli.synth import render_frames
+from export.jde_small import DEFAULT_CLASSES, JDESmall, count_parameters
+from export.onnx_export import export_onnx
+from export.quantize import quantize_int8
+
+NAME = "amot-synth-s"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", type=Path, required=True)
+    ap.add_argument("--out-dir", type=Path, default=Path("models"))
+    ap.add_argument("--input", default="384x672", help="default letterbox size HxW")
+    ap.add_argument("--calib-seed", type=int, default=7)
+    ap.add_argument("--calib-frames", type=int, default=48)
+    args = ap.parse_args(argv)
+
+    ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    model = JDESmall(len(DEFAULT_CLASSES))
+    model.load_state_dict(ck["model"])
+    model.eval()
+    h, w = (int(v) for v in args.input.split("x"))
+    source = (f"{NAME}: JDESmall ({count_parameters(model)} params) trained from scratch on amot synth "
+              f"scenes by export.train, step {ck['step']}")
+    meta = ModelMeta(input_hw=(h, w), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source=source)
+    fp32 = args.out_dir / f"{NAME}.onnx"
+    report = export_onnx(model, fp32, meta)
+    print(report.summary())
+    per_preset = args.calib_frames // 3
+    frames = [f for k, preset in enumerate(("uav", "hard", "easy"))
+              for f in render_frames(preset, seed=args.calib_seed + k, num_frames=per_preset, stride=7)]
+    q = quantize_int8(fp32, args.out_dir / f"{NAME}-int8.onnx", frames)
+    print(f"int8: {q.path} ({q.int8_bytes / 1e6:.2f} MB, fp32 {q.fp32_bytes / 1e6:.2f} MB), "
+          f"{q.calib_frames} calibration frames, float nodes: {', '.join(q.excluded_nodes) or 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
