@@ -83,3 +83,14 @@ def contract_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def contract_model_int8(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The same toy model with a QuantizeLinear/DequantizeLinear pair (reads as int8)."""
     return make_contract_model(tmp_path_factory.mktemp("models") / "toy-int8.onnx", int8=True)
+
+
+def run_amot(args: list[str]) -> int:
+    """Run ``amot ARGS`` in-process through the real entry point; returns the exit code."""
+    from amot_cli.cli import main
+
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0

@@ -1,0 +1,131 @@
+"""amot synth: determinism, ground-truth validity, what the presets make hard, the CLI."""
+from __future__ import annotations
+
+import hashlib
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import run_amot
+from amot_cli.io.mot_text import read_mot
+from amot_cli.synth import SyntheticScene, get_preset, iter_sequence
+from amot_cli.synth.world import PALETTE_BGR
+from amot_cli.synth.writer import write_sequences
+
+SMALL = (320, 192)
+
+
+def _digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.relative_to(folder).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_same_seed_gives_identical_files(tmp_path: Path) -> None:
+    a = write_sequences(tmp_path / "a", 2, 6, seed=11, preset="hard", size=SMALL)
+    b = write_sequences(tmp_path / "b", 2, 6, seed=11, preset="hard", size=SMALL)
+    c = write_sequences(tmp_path / "c", 1, 6, seed=12, preset="hard", size=SMALL)
+    assert [s.name for s in a] == [s.name for s in b]
+    for sa, sb in zip(a, b):
+        assert _digest(sa.path) == _digest(sb.path)
+    assert (c[0].path / "gt" / "gt.txt").read_bytes() != (a[0].path / "gt" / "gt.txt").read_bytes()
+    assert a[0].path.name != a[1].path.name
+
+
+def test_ground_truth_is_valid_mot(tmp_path: Path) -> None:
+    (seq,) = write_sequences(tmp_path, 1, 20, seed=3, preset="hard", size=(640, 360))
+    gt = read_mot(seq.path / "gt" / "gt.txt")
+    assert set(np.unique(gt.frames)) <= set(range(1, 21))
+    targets = gt.ids > 0
+    assert set(np.unique(gt.classes[targets])) <= {1, 4, 5, 6, 9}
+    assert np.all(gt.classes[~targets] == 0) and np.all(gt.scores[~targets] == 0)  # ignored regions
+    b = gt.boxes_xywh
+    assert np.all(b[:, 2:] > 0) and np.all(b[:, :2] >= 0)
+    assert np.all(b[:, 0] + b[:, 2] <= 640 + 1e-6) and np.all(b[:, 1] + b[:, 3] <= 360 + 1e-6)
+    # flag 0 exactly for objects below the preset's visibility threshold
+    min_vis = get_preset("hard").min_visibility
+    np.testing.assert_array_equal(gt.scores[targets] == 1, gt.visibility[targets] >= min_vis)
+    for f in np.unique(gt.frames):  # ids unique within a frame, one class per id
+        ids = gt.ids[(gt.frames == f) & targets]
+        assert len(ids) == len(np.unique(ids))
+    for i in np.unique(gt.ids[targets]):
+        assert len(np.unique(gt.classes[gt.ids == i])) == 1
+    ini = (seq.path / "seqinfo.ini").read_text()
+    assert "seqLength=20" in ini and "imWidth=640" in ini and "frameRate=30" in ini
+    assert len(list((seq.path / "img1").glob("*.jpg"))) == 20
+
+
+def _stats(preset: str, seed: int, frames: int = 150) -> dict[str, float]:
+    shifts, counts, hidden_runs = [], [], 0
+    last_seen: dict[int, tuple[int, float]] = {}
+    for f in iter_sequence(preset, seed, frames, render=False):
+        shifts.append(f.camera_shift_px)
+        counts.append(len(f.ids))
+        for i, v in zip(f.ids.tolist(), f.visibility.tolist()):
+            prev = last_seen.get(i)
+            if prev and prev[1] < 0.25 <= v and f.frame - prev[0] == 1:
+                hidden_runs += 1  # reappears after being hidden
+            last_seen[i] = (f.frame, v)
+    return {"max_shift": max(shifts), "objects": float(np.mean(counts)), "reappear": hidden_runs}
+
+
+def test_presets_scale_the_difficulty() -> None:
+    easy, uav, hard = (_stats(p, 21) for p in ("easy", "uav", "hard"))
+    assert easy["objects"] < uav["objects"] < hard["objects"]
+    assert easy["max_shift"] < 10  # smooth pan only
+    assert hard["max_shift"] > 40  # sudden camera jumps (large inter-frame displacement)
+    assert hard["reappear"] > 0  # occluders hide objects that come back
+    hard_cfg, easy_cfg = get_preset("hard"), get_preset("easy")
+    assert hard_cfg.num_body_colours < easy_cfg.num_body_colours  # more look-alikes
+    scene = SyntheticScene(hard_cfg, 4)
+    nearest = np.argmin(np.linalg.norm(scene.traffic.colour[:, None] - PALETTE_BGR[None], axis=2), axis=1)
+    assert len(np.unique(nearest)) == hard_cfg.num_body_colours == 2  # look-alikes: told apart by markings
+
+
+def test_objects_move_turn_and_stop() -> None:
+    scene = SyntheticScene(get_preset("uav"), 8)
+    start_pos = scene.traffic.pos.copy()
+    start_dir = scene.traffic.dir_idx.copy()
+    stopped = np.zeros(len(start_pos), bool)
+    for _ in range(300):
+        scene.next_frame(render=False)
+        stopped |= (scene.traffic.cur_speed == 0) & ~scene.traffic.static
+    n = min(len(start_pos), len(scene.traffic.pos))
+    moved = np.linalg.norm(scene.traffic.pos[:n] - start_pos[:n], axis=1)
+    assert np.median(moved) > 20
+    assert np.any(scene.traffic.dir_idx[:n] != start_dir[:n])  # turns at intersections
+    assert stopped.any()
+
+
+def test_synth_cli_writes_layout_and_h264_video(tmp_path: Path) -> None:
+    import imageio_ffmpeg
+
+    assert run_amot(["synth", tmp_path, "--num-seqs", "1", "--frames", "7", "--seed", "2", "--size", "320x192",
+                     "--video", "--quiet"]) == 0
+    seq = tmp_path / "synth-uav-s2-00"
+    assert (seq / "gt" / "gt.txt").is_file() and (seq / "seqinfo.ini").is_file()
+    video = tmp_path / "synth-uav-s2-00.mp4"
+    frames, _ = imageio_ffmpeg.count_frames_and_secs(str(video))
+    assert frames == 7
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(video)], capture_output=True, text=True)
+    assert "h264" in probe.stderr and "yuv420p" in probe.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--size", "12x7"], "bad size"),
+    (["--preset", "nope"], "nope"),
+])
+def test_synth_cli_bad_arguments(tmp_path: Path, capsys, args: list[str], message: str) -> None:
+    assert run_amot(["synth", tmp_path / "o", "--frames", "2"] + args) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_synth_refuses_to_overwrite(tmp_path: Path, capsys) -> None:
+    args = ["synth", str(tmp_path), "--frames", "2", "--size", "320x192", "--quiet"]
+    assert run_amot(args) == 0
+    assert run_amot(args) == 2 and "--overwrite" in capsys.readouterr().err
