@@ -1,0 +1,452 @@
+"""Shared machinery of the accuracy benchmarks: the fixed synthetic split, one detector pass
+per frame feeding many trackers in lockstep, evaluation, machine notes and result files.
+
+The network runs ONCE per frame; the same ``Detections`` + ``ReidFrame`` go to every
+tracker (one :class:`~amot_cli.tracking.tracker.Tracker` per :class:`TrackerSpec`). A spec
+with ``stride = s`` is fed frames 1, 1+s, 1+2s, ... of the same pass (original frame numbers
+kept) and is evaluated against the ground truth of exactly those frames. A stride-s tracker
+is built with ``frame_rate = fps / s`` (the rate it actually sees frames at, so a Lost track
+survives the same wall-clock time as at stride 1, as ``amot track --frame-stride`` does).
+
+Evaluation is ``amot_cli.metrics.evaluate_tables(fmt="visdrone")``: ignored regions dropped,
+the five VisDrone classes evaluated on their own rows, summed over classes (``COMBINED``).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Protocol, Sequence
+
+import numpy as np
+
+from amot_cli.detect.onnx_model import OnnxDetector
+from amot_cli.detections import Detections, ReidFrame
+from amot_cli.io.mot_text import MotTable, read_mot
+from amot_cli.io.sources import open_mot
+from amot_cli.metrics import evaluate_tables
+from amot_cli.synth.writer import write_sequences
+from amot_cli.tracking.config import TrackerConfig
+from amot_cli.tracking.tracker import STEPS, Tracker
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS_DIR = REPO / "benchmarks" / "results"
+DEFAULT_DATA_DIR = REPO / "data" / "benchmarks"   # /data/ is git-ignored
+METRIC_KEYS = ("HOTA", "DetA", "AssA", "MOTA", "IDF1", "IDSW", "MT", "ML", "CLR_FP", "CLR_FN")
+COMBINED = "COMBINED"
+INT8_MODEL, FP32_MODEL = "amot-synth-s-int8.onnx", "amot-synth-s.onnx"
+
+
+# ----------------------------------------------------------------------------- the split
+
+@dataclass(frozen=True)
+class Split:
+    """``num_seqs`` sequences of ``frames`` frames written by ``amot synth --preset P --seed S``."""
+
+    name: str
+    preset: str
+    seed: int
+    num_seqs: int
+    frames: int
+
+    def command(self, out: Path) -> str:
+        return (f"amot synth {out / self.name} --preset {self.preset} --num-seqs {self.num_seqs} "
+                f"--frames {self.frames} --seed {self.seed}")
+
+
+def default_splits(frames: int = 80, num_seqs: int = 10) -> list[Split]:
+    """The fixed benchmark split: ``uav`` seed 2000 and ``hard`` seed 3000."""
+    return [Split("uav", "uav", 2000, num_seqs, frames), Split("hard", "hard", 3000, num_seqs, frames)]
+
+
+@dataclass
+class BenchSeq:
+    """One benchmark sequence on disk with its ground truth."""
+
+    split: str
+    name: str
+    path: Path
+    gt: MotTable
+    num_frames: int
+    fps: float
+
+
+def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
+    """Write the split under ``data_dir/<split.name>`` unless an identical one is there."""
+    root = data_dir / split.name
+    marker = root / "split.json"
+    want = {"preset": split.preset, "seed": split.seed, "num_seqs": split.num_seqs,
+            "frames": split.frames, "size": [1280, 720], "fps": 30.0}
+    if not (marker.is_file() and json.loads(marker.read_text()) == want):
+        print(f"writing split {split.name}: {split.command(data_dir)}", file=sys.stderr)
+        written = write_sequences(root, split.num_seqs, split.frames, split.seed, split.preset,
+                                  overwrite=True)
+        want["sequences"] = [w.name for w in written]
+        marker.write_text(json.dumps(want, indent=1))
+        want.pop("sequences")
+    names = json.loads(marker.read_text())["sequences"]
+    out = []
+    for name in names:
+        src = open_mot(root / name)
+        out.append(BenchSeq(split.name, name, root / name, read_mot(root / name / "gt" / "gt.txt"),
+                             int(src.num_frames or 0), float(src.fps)))
+    return out
+
+
+def load_splits(args: argparse.Namespace) -> list[BenchSeq]:
+    """All sequences of the splits chosen by the common arguments."""
+    seqs: list[BenchSeq] = []
+    for split in default_splits(args.frames, args.num_seqs):
+        if split.name in args.splits:
+            seqs.extend(ensure_split(Path(args.data_dir), split))
+    return seqs
+
+
+# ----------------------------------------------------------------------------- lockstep runner
+
+class FrameSink(Protocol):
+    """Receives the detector output of every frame of every sequence."""
+
+    def begin(self, seq: BenchSeq) -> None: ...
+
+    def frame(self, number: int, dets: Detections, reid: ReidFrame, image_hw: tuple[int, int]) -> None: ...
+
+    def end(self, seq: BenchSeq) -> None: ...
+
+
+@dataclass
+class TrackerSpec:
+    """One tracker configuration in a benchmark table; ``name`` is unique in a run."""
+
+    name: str
+    config: TrackerConfig
+    stride: int = 1
+    label: str = ""
+
+    def describe(self) -> dict[str, Any]:
+        base = TrackerConfig().to_dict()
+        diff = {k: v for k, v in self.config.to_dict().items() if base[k] != v}
+        return {"name": self.name, "label": self.label or self.name, "stride": self.stride,
+                "config_vs_default": diff}
+
+
+@dataclass
+class TrackerRun:
+    """What one spec produced: result tables per sequence, timing."""
+
+    spec: TrackerSpec
+    tables: dict[str, MotTable] = field(default_factory=dict)
+    frames_fed: int = 0
+    update_s: float = 0.0
+    step_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEPS, 0.0))
+
+    @property
+    def ms_per_frame(self) -> float:
+        return 1000.0 * self.update_s / max(self.frames_fed, 1)
+
+
+class TrackerSink:
+    """Feeds one spec's tracker; collects its MOT rows (frame, id, box, score, class)."""
+
+    def __init__(self, spec: TrackerSpec) -> None:
+        self.run = TrackerRun(spec)
+        self._tracker: Tracker | None = None
+        self._rows: list[tuple[np.ndarray, ...]] = []
+
+    def begin(self, seq: BenchSeq) -> None:
+        self._tracker = Tracker(self.run.spec.config, frame_rate=seq.fps / self.run.spec.stride)
+        self._rows = []
+
+    def frame(self, number: int, dets: Detections, reid: ReidFrame, image_hw: tuple[int, int]) -> None:
+        if (number - 1) % self.run.spec.stride or self._tracker is None:
+            return
+        t0 = time.perf_counter()
+        out = self._tracker.update(dets, reid, image_hw)
+        self.run.update_s += time.perf_counter() - t0
+        self.run.frames_fed += 1
+        for k, v in self._tracker.last_timings.items():
+            self.run.step_s[k] += v
+        b = out.boxes_xyxy.astype(np.float64)
+        self._rows.append((np.full(len(out), number), out.ids, np.c_[b[:, :2], b[:, 2:] - b[:, :2]],
+                           out.scores, out.classes))
+
+    def end(self, seq: BenchSeq) -> None:
+        self.run.tables[seq.name] = rows_to_table(self._rows)
+
+
+def rows_to_table(rows: Sequence[tuple[np.ndarray, ...]]) -> MotTable:
+    """(frames, ids, boxes_xywh, scores, classes) chunks -> one MotTable."""
+    if not rows:
+        return MotTable.empty()
+    f, i, b, s, c = (np.concatenate(col) for col in zip(*rows))
+    return MotTable(f.astype(np.int32), i.astype(np.int32), b.reshape(-1, 4).astype(np.float64),
+                    s.astype(np.float32), c.astype(np.int32), np.full(len(f), -1, np.float32))
+
+
+@dataclass
+class DetectorStats:
+    frames: int = 0
+    seconds: float = 0.0
+
+
+def run_lockstep(seqs: Iterable[BenchSeq], detector: OnnxDetector, specs: Sequence[TrackerSpec],
+                 extra_sinks: Sequence[FrameSink] = ()) -> tuple[dict[str, TrackerRun], DetectorStats]:
+    """One detector pass over every frame; every spec's tracker (and every extra sink) sees it.
+
+    Specs with the same config and stride share one tracker (their names map to one run).
+    """
+    by_key: dict[str, TrackerSink] = {}
+    names: dict[str, TrackerSink] = {}
+    for spec in specs:
+        key = json.dumps([spec.config.to_dict(), spec.stride], sort_keys=True, default=str)
+        sink = by_key.setdefault(key, TrackerSink(spec))
+        if names.setdefault(spec.name, sink) is not sink:
+            raise ValueError(f"tracker spec name {spec.name!r} used for two different configs")
+    sinks = [*by_key.values(), *extra_sinks]
+    stats = DetectorStats()
+    for seq in seqs:
+        t_seq = time.perf_counter()
+        for sink in sinks:
+            sink.begin(seq)
+        for number, image in open_mot(seq.path).frames():
+            t0 = time.perf_counter()
+            dets, reid = detector.detect(image)
+            stats.seconds += time.perf_counter() - t0
+            stats.frames += 1
+            for sink in sinks:
+                sink.frame(number, dets, reid, image.shape[:2])
+        for sink in sinks:
+            sink.end(seq)
+        print(f"  {seq.name}: {seq.num_frames} frames, {len(by_key)} trackers, "
+              f"{time.perf_counter() - t_seq:.1f} s", file=sys.stderr)
+    return {name: sink.run for name, sink in names.items()}, stats
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+def stride_gt(gt: MotTable, stride: int) -> MotTable:
+    """Ground-truth rows of frames 1, 1+stride, ... (original numbering)."""
+    return gt if stride == 1 else gt.select((gt.frames - 1) % stride == 0)
+
+
+def pick(metrics: dict[str, Any]) -> dict[str, float | int]:
+    return {k: metrics[k] for k in METRIC_KEYS if k in metrics}
+
+
+def evaluate_tables_by_split(seqs: Sequence[BenchSeq], tables: dict[str, MotTable], stride: int = 1
+                             ) -> dict[str, dict[str, dict[str, Any]]]:
+    """``{split or "combined": {row: metrics}}`` for result tables keyed by sequence name;
+    rows: ``COMBINED`` (counts summed over classes), ``CLASS_AVG`` and each class."""
+    groups: dict[str, list[BenchSeq]] = {}
+    for s in seqs:
+        groups.setdefault(s.split, []).append(s)
+    if len(groups) > 1:
+        groups["combined"] = list(seqs)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for group, members in groups.items():
+        report = evaluate_tables({s.name: (stride_gt(s.gt, stride), tables.get(s.name, MotTable.empty()),
+                                           s.num_frames) for s in members}, fmt="visdrone")
+        out[group] = {row: pick(m) for row, m in report.combined.items()}
+    return out
+
+
+_EVAL_CACHE: dict[int, dict[str, Any]] = {}
+
+
+def evaluate_run(seqs: Sequence[BenchSeq], spec: TrackerSpec, run: TrackerRun) -> dict[str, Any]:
+    """Metrics per split + combined, plus the tracker's speed on the detections it was fed.
+
+    A run shared by several specs (or benchmarks) is evaluated once.
+    """
+    if id(run) not in _EVAL_CACHE:
+        _EVAL_CACHE[id(run)] = evaluate_tables_by_split(seqs, run.tables, run.spec.stride)
+    res = _EVAL_CACHE[id(run)]
+    steps = {k: round(1000.0 * v / max(run.frames_fed, 1), 3) for k, v in run.step_s.items()}
+    return {**spec.describe(), "metrics": res, "frames_fed": run.frames_fed,
+            "tracker_ms_per_frame": round(run.ms_per_frame, 3),
+            "tracker_fps": round(1000.0 / run.ms_per_frame, 1) if run.ms_per_frame > 0 else None,
+            "step_ms": steps}
+
+
+# ----------------------------------------------------------------------------- CLI + environment
+
+def add_common_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--model", default=str(REPO / "models" / INT8_MODEL),
+                    help=f"ONNX model (default: the bundled models/{INT8_MODEL})")
+    ap.add_argument("--data-dir", default=str(DEFAULT_DATA_DIR), help="where the split is written")
+    ap.add_argument("--frames", type=int, default=80, help="frames per sequence")
+    ap.add_argument("--num-seqs", type=int, default=10, help="sequences per split")
+    ap.add_argument("--splits", nargs="+", default=["uav", "hard"], choices=["uav", "hard"])
+    ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    ap.add_argument("--out", default=str(RESULTS_DIR), help="results folder")
+
+
+def make_detector(args: argparse.Namespace) -> OnnxDetector:
+    return OnnxDetector(args.model, threads=args.threads)
+
+
+def training_jobs() -> list[str]:
+    """Command lines of running ``export.train`` processes (they load the machine)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                cmd = (Path("/proc") / pid / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            except OSError:
+                continue
+            if "export.train" in cmd and cmd not in found:
+                found.append(cmd)
+    return found
+
+
+def machine_info() -> dict[str, Any]:
+    """nproc, CPU model, load average and whether the training job is running."""
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import onnxruntime
+
+    jobs = training_jobs()
+    return {"date": dt.datetime.now().isoformat(timespec="seconds"), "nproc": os.cpu_count(),
+            "cpu": cpu, "loadavg_1_5_15": list(os.getloadavg()), "python": platform.python_version(),
+            "numpy": np.__version__, "onnxruntime": onnxruntime.__version__,
+            "loaded_by_training_job": bool(jobs), "training_jobs": jobs[:2]}
+
+
+def model_info(detector: OnnxDetector) -> dict[str, Any]:
+    bundled = detector.path.resolve().parent == (REPO / "models").resolve()
+    return {"file": detector.path.name, "path": str(detector.path), "source": detector.meta.source,
+            "input_hw": list(detector.input_hw), "classes": list(detector.meta.classes),
+            "provisional": not bundled}
+
+
+def fmt_cell(v: Any, key: str = "") -> str:
+    """Fractions as percentages with one decimal; counts as integers."""
+    if v is None:
+        return "–"
+    if isinstance(v, float) and key in ("HOTA", "DetA", "AssA", "MOTA", "IDF1"):
+        return f"{100 * v:.1f}"
+    if isinstance(v, float):
+        return f"{v:.1f}"
+    return str(v)
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def header_lines(title: str, payload: dict[str, Any]) -> list[str]:
+    m, mach = payload.get("model"), payload["machine"]
+    lines = [f"## {title}", ""]
+    if m:
+        tag = "PROVISIONAL (development model)" if m["provisional"] else "bundled model"
+        lines.append(f"Model `{m['file']}` ({tag}), source: `{m['source']}`, input {m['input_hw'][0]}x"
+                     f"{m['input_hw'][1]}.  ")
+    lines.append(f"{mach['date']}, {mach['nproc']} x {mach['cpu']}, load {mach['loadavg_1_5_15'][0]:.1f}"
+                 f"{', training job running' if mach['loaded_by_training_job'] else ''}.  ")
+    if "command" in payload:
+        lines.append(f"Command: `{payload['command']}`")
+    return lines + [""]
+
+
+def write_results(out_dir: str | Path, name: str, payload: dict[str, Any], markdown: str) -> None:
+    """``<out>/<name>.json`` and ``<out>/<name>.md``; the markdown is printed too."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(payload, indent=1, default=str) + "\n")
+    (out / f"{name}.md").write_text(markdown + "\n")
+    print(markdown)
+
+
+def command_line() -> str:
+    return "python " + " ".join([os.path.relpath(sys.argv[0], REPO), *sys.argv[1:]])
+
+
+# ----------------------------------------------------------------------------- report tables
+
+COLUMN_NAMES = {"IDSW": "IDs", "CLR_FP": "FP", "CLR_FN": "FN"}
+
+
+@dataclass
+class Table:
+    """One markdown table: rows are (label, spec name); columns per split group."""
+
+    title: str
+    rows: list[tuple[str, str]]
+    columns: Sequence[str] = ("HOTA", "AssA", "IDF1", "MOTA", "IDSW")
+    groups: Sequence[str] | None = None        # None: every split, then "combined"
+    speed: bool = True
+    note: str = ""
+
+
+def render_table(table: Table, results: dict[str, dict[str, Any]]) -> str:
+    first = results[table.rows[0][1]]["metrics"]
+    groups = [g for g in (table.groups or first.keys()) if g in first] or list(first)
+    headers = ["", *[f"{g} {COLUMN_NAMES.get(c, c)}" for g in groups for c in table.columns]]
+    if table.speed:
+        headers += ["tracker ms/frame", "tracker FPS"]
+    body = []
+    for label, name in table.rows:
+        r = results[name]
+        row = [label, *[fmt_cell(r["metrics"][g][COMBINED].get(c), c) for g in groups for c in table.columns]]
+        if table.speed:
+            row += [f"{r['tracker_ms_per_frame']:.2f}", fmt_cell(r["tracker_fps"])]
+        body.append(row)
+    parts = [f"### {table.title}", ""]
+    if table.note:
+        parts += [table.note, ""]
+    return "\n".join(parts + [markdown_table(headers, body), ""])
+
+
+def finish_benchmark(name: str, title: str, args: argparse.Namespace, seqs: Sequence[BenchSeq],
+                     specs: Sequence[TrackerSpec], runs: dict[str, TrackerRun], det: DetectorStats,
+                     detector: OnnxDetector, tables: Sequence[Table | Callable[[dict], str]],
+                     notes: Sequence[str] = (), extra: dict[str, Any] | None = None,
+                     more_results: dict[str, Any] | None = None
+                     ) -> dict[str, Any]:
+    """Evaluate every spec, write ``<out>/<name>.json|.md`` and return the payload.
+
+    ``tables`` are :class:`Table` or functions of the results returning markdown;
+    ``more_results`` (already evaluated, e.g. peers) join the spec results.
+    """
+    t0 = time.perf_counter()
+    results = {s.name: evaluate_run(seqs, s, runs[s.name]) for s in specs}
+    results.update(more_results or {})
+    splits = [sp.__dict__ for sp in default_splits(args.frames, args.num_seqs) if sp.name in args.splits]
+    payload: dict[str, Any] = {
+        "benchmark": name, "command": command_line(), "machine": machine_info(),
+        "model": model_info(detector), "splits": splits, "sequences": [s.name for s in seqs],
+        "detector_ms_per_frame": round(1000.0 * det.seconds / max(det.frames, 1), 2),
+        "results": results, **(extra or {})}
+    split_txt = ", ".join(f"`{sp['name']}` ({sp['num_seqs']} x {sp['frames']} frames, seed "
+                          f"{sp['seed']})" for sp in splits)
+    lines = header_lines(title, payload)
+    lines += [f"Split: {split_txt}; evaluation `visdrone` rules, classes summed (COMBINED). "
+              f"Percentages; IDs = identity switches. Detector {payload['detector_ms_per_frame']} "
+              "ms/frame (shared by all rows; tracker time excludes it).", ""]
+    lines += [f"- {n}" for n in notes] + ([""] if notes else [])
+    lines += [render_table(t, results) if isinstance(t, Table) else t(results) for t in tables]
+    print(f"  evaluated {len(specs)} rows in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    write_results(args.out, name, payload, "\n".join(lines))
+    return payload
+
+
+def split_tables(title: str, rows: list[tuple[str, str]], note: str = "",
+                 combined: Sequence[str] = ("HOTA", "AssA", "IDF1", "MOTA", "IDSW"),
+                 per_split: Sequence[str] = ("HOTA", "IDF1", "MOTA", "IDSW")) -> list[Table]:
+    """The combined table (with tracker speed) followed by the per-split table."""
+    return [Table(f"{title} — combined", rows, combined, ("combined",), True, note),
+            Table(f"{title} — per split", rows, per_split, ("uav", "hard"), False)]
