@@ -36,3 +36,116 @@ def test_blocked_argmax_equals_full_matmul():
     assert response_peaks(np.zeros((0, 16), np.float32),
                           ReidFrame(emap, np.zeros((2, 1000), np.float32), (10, 100))
                           ).centers_px.shape == (0, 2)
+
+
+# ----------------------------------------------------------------- pruned path (exactness)
+import pytest  # noqa: E402
+
+from amot_cli.tracking import response as resp  # noqa: E402
+
+
+def _smooth_map(h: int, w: int, d: int = 128, rank: int = 6, objects: int = 20, seed: int = 0
+                ) -> np.ndarray:
+    """(D, h*w) unit-column map: a smooth low-rank background field + small object blobs."""
+    rng = np.random.default_rng(seed)
+    fields = rng.standard_normal((rank, h + 16, w + 16))
+    for _ in range(2):                                   # box-blur (8 cells) twice per axis
+        c = np.cumsum(fields, axis=1)
+        fields = (c[:, 8:] - c[:, :-8]) / 8
+        c = np.cumsum(fields, axis=2)
+        fields = (c[:, :, 8:] - c[:, :, :-8]) / 8
+    fields = fields.reshape(rank, -1)
+    fields /= fields.std(axis=1, keepdims=True)
+    mean = rng.standard_normal(d)
+    emap = (mean[:, None] + rng.standard_normal((d, rank)) @ fields
+            + 0.05 * rng.standard_normal((d, h * w)))
+    emap = emap.reshape(d, h, w)
+    for _ in range(objects):
+        y, x = rng.integers(0, h - 2), rng.integers(0, w - 2)
+        emap[:, y:y + 2, x:x + 2] = (mean + 1.5 * rng.standard_normal(d))[:, None, None]
+    emap = emap.reshape(d, -1).astype(np.float32)
+    return emap / np.linalg.norm(emap, axis=0)
+
+
+def _queries_from(emap: np.ndarray, m: int, noise: float, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    q = emap[:, rng.integers(0, emap.shape[1], m)].T + noise * rng.standard_normal(
+        (m, emap.shape[0]))
+    return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
+
+
+@pytest.fixture(autouse=True)
+def _fresh_adaptation(monkeypatch):
+    monkeypatch.setattr(resp, "_ADAPT", {"streak": 0, "skip": 0})
+
+
+@pytest.mark.parametrize("hw", [(40, 60), (37, 53), (152, 272)])
+@pytest.mark.parametrize("noise, prunes", [(0.02, True), (0.04, True), (0.2, False)])
+def test_pruned_equals_full_argmax_on_smooth_fields(hw, noise, prunes):
+    emap = _smooth_map(*hw, seed=hw[0])
+    q = _queries_from(emap, 60, noise)
+    cells, sim = argmax_cells(q, emap, method="pruned")
+    full = q @ emap
+    np.testing.assert_array_equal(cells, full.argmax(axis=1))
+    np.testing.assert_allclose(sim, full.max(axis=1), rtol=0, atol=1e-6)
+    s = resp.cached_summary(emap)
+    assert s is not None
+    if prunes:          # queries near the map's subspace: the bound prunes almost every cell
+        assert s.stats["fallbacks"] == 0 and s.stats["candidates"] < 0.15 * emap.shape[1]
+    np.testing.assert_array_equal(argmax_cells(q, emap)[0], cells)          # auto
+    np.testing.assert_array_equal(argmax_cells(q, emap, method="dense")[0], cells)
+
+
+def test_pruned_ties_resolve_to_lowest_flat_index():
+    emap = _smooth_map(30, 50, seed=3)
+    target = emap[:, 777].copy()
+    for k in (1400, 90, 1234, 1499):               # exact duplicates, before and after 777
+        emap[:, k] = target
+    q = np.stack([target, target * 3.0, emap[:, 5]])   # non-unit query too
+    cells, _ = argmax_cells(q, emap, method="pruned")
+    full = q @ emap
+    np.testing.assert_array_equal(cells, full.argmax(axis=1))
+    assert cells[0] == cells[1] == 90
+
+
+def test_pruned_edge_cases():
+    emap = _smooth_map(20, 31, seed=4)
+    empty_cells, empty_sim = argmax_cells(np.zeros((0, 128), np.float32), emap, method="pruned")
+    assert empty_cells.shape == (0,) and empty_sim.shape == (0,)
+    one = _queries_from(emap, 1, 0.1)
+    assert argmax_cells(one, emap, method="pruned")[0][0] == (one @ emap).argmax()
+    # all-equal map: the bound cannot prune -> dense fallback. (BLAS may round identical
+    # columns differently by one ulp depending on their position, so the reference is the
+    # full product's argmax, not necessarily cell 0.)
+    flat = np.repeat(emap[:, :1], emap.shape[1], axis=1)
+    q = _queries_from(emap, 9, 0.3)
+    cells, _ = argmax_cells(q, flat, method="pruned")
+    np.testing.assert_array_equal(cells, (q @ flat).argmax(axis=1))
+    assert resp.cached_summary(flat).stats["fallbacks"] == 1
+    # zero columns (norm 0 <= 1) and a tiny D (basis spans everything)
+    holes = emap.copy()
+    holes[:, ::7] = 0.0
+    np.testing.assert_array_equal(argmax_cells(q, holes, method="pruned")[0], (q @ holes).argmax(1))
+    small = _smooth_map(9, 11, d=3, rank=2, objects=2, seed=5)
+    qs = _queries_from(small, 12, 0.5)
+    np.testing.assert_array_equal(argmax_cells(qs, small, method="pruned")[0],
+                                  (qs @ small).argmax(1))
+
+
+def test_random_maps_fall_back_and_auto_stops_summarising():
+    rng = np.random.default_rng(7)
+    q = rng.standard_normal((20, 128)).astype(np.float32)
+    for k in range(resp.FAIL_STREAK + 2):
+        emap = rng.standard_normal((128, 3000)).astype(np.float32)
+        emap /= np.linalg.norm(emap, axis=0)
+        np.testing.assert_array_equal(argmax_cells(q, emap)[0], (q @ emap).argmax(1))
+        assert (resp.cached_summary(emap) is None) == (k >= resp.FAIL_STREAK)
+
+
+def test_summary_is_cached_per_map_array_and_released():
+    emap = _smooth_map(16, 24, seed=6)
+    s = resp.summarize(emap)
+    assert resp.summarize(emap) is s and resp.cached_summary(emap.copy()) is None
+    key = id(emap)
+    del emap
+    assert key not in resp._SUMMARIES
