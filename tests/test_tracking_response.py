@@ -74,6 +74,12 @@ def _queries_from(emap: np.ndarray, m: int, noise: float, seed: int = 1) -> np.n
     return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
 
 
+def _reference(q: np.ndarray, emap: np.ndarray) -> np.ndarray:
+    """Argmax of the float64 response, ties (within 1e-12) -> lowest flat index."""
+    v = q.astype(np.float64) @ emap.astype(np.float64)
+    return (v >= v.max(axis=1, keepdims=True) - 1e-12).argmax(axis=1)
+
+
 @pytest.fixture(autouse=True)
 def _fresh_adaptation(monkeypatch):
     monkeypatch.setattr(resp, "_ADAPT", {"streak": 0, "skip": 0})
@@ -86,7 +92,10 @@ def test_pruned_equals_full_argmax_on_smooth_fields(hw, noise, prunes):
     q = _queries_from(emap, 60, noise)
     cells, sim = argmax_cells(q, emap, method="pruned")
     full = q @ emap
-    np.testing.assert_array_equal(cells, full.argmax(axis=1))
+    np.testing.assert_array_equal(cells, _reference(q, emap))
+    top2 = np.sort(full, axis=1)[:, -2:]
+    clear = top2[:, 1] - top2[:, 0] > 1e-5          # no float32 near-tie: plain np.argmax
+    np.testing.assert_array_equal(cells[clear], full.argmax(axis=1)[clear])
     np.testing.assert_allclose(sim, full.max(axis=1), rtol=0, atol=1e-6)
     s = resp.cached_summary(emap)
     assert s is not None
@@ -103,9 +112,12 @@ def test_pruned_ties_resolve_to_lowest_flat_index():
         emap[:, k] = target
     q = np.stack([target, target * 3.0, emap[:, 5]])   # non-unit query too
     cells, _ = argmax_cells(q, emap, method="pruned")
-    full = q @ emap
-    np.testing.assert_array_equal(cells, full.argmax(axis=1))
+    np.testing.assert_array_equal(cells, _reference(q, emap))
     assert cells[0] == cells[1] == 90
+    np.testing.assert_array_equal(argmax_cells(q, emap, method="dense")[0], cells)
+    # dense path: duplicates split over blocks of 37 cells, BLAS rounding differs per block
+    np.testing.assert_array_equal(argmax_cells(q, emap, block_cells=37, method="dense")[0],
+                                  cells)
 
 
 def test_pruned_edge_cases():
@@ -114,22 +126,21 @@ def test_pruned_edge_cases():
     assert empty_cells.shape == (0,) and empty_sim.shape == (0,)
     one = _queries_from(emap, 1, 0.1)
     assert argmax_cells(one, emap, method="pruned")[0][0] == (one @ emap).argmax()
-    # all-equal map: the bound cannot prune -> dense fallback. (BLAS may round identical
-    # columns differently by one ulp depending on their position, so the reference is the
-    # full product's argmax, not necessarily cell 0.)
+    # all-equal map: the bound cannot prune -> dense fallback; exact ties -> cell 0 (float32
+    # BLAS alone may round identical columns differently by an ulp depending on position)
     flat = np.repeat(emap[:, :1], emap.shape[1], axis=1)
     q = _queries_from(emap, 9, 0.3)
     cells, _ = argmax_cells(q, flat, method="pruned")
-    np.testing.assert_array_equal(cells, (q @ flat).argmax(axis=1))
+    np.testing.assert_array_equal(cells, np.zeros(9, np.intp))
     assert resp.cached_summary(flat).stats["fallbacks"] == 1
     # zero columns (norm 0 <= 1) and a tiny D (basis spans everything)
     holes = emap.copy()
     holes[:, ::7] = 0.0
-    np.testing.assert_array_equal(argmax_cells(q, holes, method="pruned")[0], (q @ holes).argmax(1))
+    np.testing.assert_array_equal(argmax_cells(q, holes, method="pruned")[0], _reference(q, holes))
     small = _smooth_map(9, 11, d=3, rank=2, objects=2, seed=5)
     qs = _queries_from(small, 12, 0.5)
     np.testing.assert_array_equal(argmax_cells(qs, small, method="pruned")[0],
-                                  (qs @ small).argmax(1))
+                                  _reference(qs, small))
 
 
 def test_random_maps_fall_back_and_auto_stops_summarising():
@@ -138,7 +149,7 @@ def test_random_maps_fall_back_and_auto_stops_summarising():
     for k in range(resp.FAIL_STREAK + 2):
         emap = rng.standard_normal((128, 3000)).astype(np.float32)
         emap /= np.linalg.norm(emap, axis=0)
-        np.testing.assert_array_equal(argmax_cells(q, emap)[0], (q @ emap).argmax(1))
+        np.testing.assert_array_equal(argmax_cells(q, emap)[0], _reference(q, emap))
         assert (resp.cached_summary(emap) is None) == (k >= resp.FAIL_STREAK)
 
 

@@ -41,6 +41,7 @@ FALLBACK_FRACTION = 0.25   # union of candidate cells above this share of HW -> 
 MIN_QUERIES_TO_SUMMARIZE = 8   # fewer queries on an unsummarised map -> dense
 NORM_TOL = 1e-5            # slack on ||x_k|| <= 1 and on float32 orthonormality of B
 MARGIN = 1e-4              # relative slack of the bound test (float32 rounding)
+TIE_TOL = 2e-5             # relative: float32 values this close are re-scored (float64)
 _BASIS_RUNS, _BASIS_RUN = 8, 96   # the basis is estimated from 8 runs of 96 cells
 _LB_STRIDE = 4             # the lower bound's coarse scan looks at every 4th cell
 
@@ -151,26 +152,67 @@ def _dominant_basis(x: NDArray[np.float32], p: int) -> NDArray[np.float32]:
     return np.ascontiguousarray(basis, dtype=np.float32)
 
 
+def _break_ties(q: NDArray[np.float32], x: NDArray[np.float32], rows: NDArray[np.intp],
+                cells: NDArray[np.intp], vals: NDArray[np.float32]
+                ) -> tuple[NDArray[np.intp], NDArray[np.float32]]:
+    """Pick each query's peak among (row, cell, float32 value) triples that cover every cell
+    within ``TIE_TOL`` of its maximum (cells ascending within a row).
+
+    float32 BLAS rounds the same column differently by an ulp depending on where it sits in
+    a block, so near-ties are re-scored in float64 with one fixed summation order (identical
+    columns -> identical values) and resolved to the lowest flat index: the result no longer
+    depends on blocking, and both paths agree.
+    """
+    m = q.shape[0]
+    best = np.full(m, -np.inf, np.float32)
+    np.maximum.at(best, rows, vals)
+    tol = TIE_TOL * np.sqrt(np.einsum("md,md->m", q, q))
+    keep = vals >= best[rows] - tol[rows]
+    rows, cells, vals = rows[keep], cells[keep], vals[keep]
+    first = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+    out_cells, out_vals = cells[first].copy(), vals[first].copy()
+    if len(rows) > m:                                  # some query has several near-maxima
+        multi = np.flatnonzero(np.diff(np.r_[first, len(rows)]) > 1)
+        sel = np.flatnonzero(np.isin(rows, multi))
+        r, c = rows[sel], cells[sel]
+        v64 = (x[:, c].astype(np.float64) * q[r].T.astype(np.float64)).sum(axis=0)
+        order = np.lexsort((c, -v64, r))               # by row, value desc, cell asc
+        lead = order[np.r_[True, r[order][1:] != r[order][:-1]]]
+        out_cells[r[lead]] = c[lead]
+        out_vals[r[lead]] = v64[lead].astype(np.float32)
+    return out_cells, out_vals
+
+
 def _dense_argmax(q: NDArray[np.float32], x: NDArray[np.float32], block_cells: int | None
                   ) -> tuple[NDArray[np.intp], NDArray[np.float32]]:
-    """Full product over column blocks + running argmax (ties -> lowest flat index)."""
+    """Full product over column blocks; per block the cells within ``TIE_TOL`` of the running
+    maximum are kept for ``_break_ties``."""
     m, hw = q.shape[0], x.shape[1]
     if block_cells is None:
         block_cells = max(MIN_BLOCK_CELLS, TILE_FLOATS // m)
     best = np.full(m, -np.inf, np.float32)
-    cells = np.zeros(m, np.intp)
+    tol = (TIE_TOL * np.sqrt(np.einsum("md,md->m", q, q))).astype(np.float32)[:, None]
     rows = np.arange(m)
     tile = np.empty((m, min(block_cells, hw)), np.float32)
+    found: list[tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float32]]] = []
     for start in range(0, hw, block_cells):
         stop = min(start + block_cells, hw)
         sim = tile[:, : stop - start]
         np.matmul(q, x[:, start:stop], out=sim)
         arg = sim.argmax(axis=1)
         val = sim[rows, arg]
-        better = val > best
-        best[better] = val[better]
-        cells[better] = arg[better] + start
-    return cells, best
+        np.maximum(best, val, out=best)
+        thr = best - tol[:, 0]
+        hit = np.flatnonzero(val >= thr)
+        found.append((hit, arg[hit] + start, val[hit]))
+        sim[hit, arg[hit]] = -np.inf                   # a second near-maximum in this block?
+        again = np.flatnonzero(sim.max(axis=1) >= thr)
+        if again.size:
+            r, c = np.nonzero(sim[again] >= thr[again, None])
+            found.append((again[r], c + start, sim[again[r], c]))
+    r, c, v = (np.concatenate(a) for a in zip(*found))
+    order = np.lexsort((c, r))
+    return _break_ties(q, x, r[order], c[order], v[order])
 
 
 def _lower_bound(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummary,
@@ -215,8 +257,10 @@ def _pruned_argmax(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummary
     s.stats["candidates"] += n_found
     union = np.concatenate(found)      # ascending: tiles in order, columns sorted in a tile
     sim = q @ x[:, union]
-    arg = sim.argmax(axis=1)
-    return union[arg], sim[np.arange(m), arg]
+    best = sim.max(axis=1)
+    tol = TIE_TOL * np.sqrt(qn2).astype(np.float32)
+    r, k = np.nonzero(sim >= (best - tol)[:, None])   # row-major: cells ascending per row
+    return _break_ties(q, x, r, union[k], sim[r, k])
 
 
 def argmax_cells(queries_md: NDArray[np.floating], reid_map_dhw: NDArray[np.float32],
