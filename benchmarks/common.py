@@ -285,6 +285,25 @@ def add_common_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--splits", nargs="+", default=["uav", "hard"], choices=["uav", "hard"])
     ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     ap.add_argument("--out", default=str(RESULTS_DIR), help="results folder")
+    add_blas_arg(ap)
+
+
+BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def add_blas_arg(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--blas-threads", type=int, default=1,
+                    help="BLAS threads of the NumPy association (0: leave the environment as is); "
+                         "1 is much faster on 2 shared cores, see results/association.md")
+
+
+def ensure_blas_threads(n: int) -> None:
+    """Re-exec this script with ``n`` BLAS threads unless the environment already says so
+    (BLAS reads the variables once, when NumPy loads)."""
+    if n and not all(os.environ.get(v) == str(n) for v in BLAS_VARS):
+        env = {**os.environ, **{v: str(n) for v in BLAS_VARS}}
+        sys.stdout.flush()
+        os.execve(sys.executable, [sys.executable, *sys.argv], env)
 
 
 def make_detector(args: argparse.Namespace) -> OnnxDetector:
@@ -321,6 +340,7 @@ def machine_info() -> dict[str, Any]:
     return {"date": dt.datetime.now().isoformat(timespec="seconds"), "nproc": os.cpu_count(),
             "cpu": cpu, "loadavg_1_5_15": list(os.getloadavg()), "python": platform.python_version(),
             "numpy": np.__version__, "onnxruntime": onnxruntime.__version__,
+            "blas_threads_env": {v: os.environ.get(v) for v in BLAS_VARS},
             "loaded_by_training_job": bool(jobs), "training_jobs": jobs[:2]}
 
 

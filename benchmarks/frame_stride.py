@@ -144,6 +144,7 @@ def main(argv: list[str] | None = None) -> None:
     common.add_common_args(ap)
     add_args(ap)
     args = ap.parse_args(argv)
+    common.ensure_blas_threads(args.blas_threads)
     seqs = common.load_splits(args)
     detector = common.make_detector(args)
     runs, det = common.run_lockstep(seqs, detector, specs(args), extra_sinks(args))

@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> None:
     common.add_common_args(ap)
     ap.add_argument("--npz-dir", default=str(DEFAULT_NPZ_DIR))
     args = ap.parse_args(argv)
+    common.ensure_blas_threads(args.blas_threads)
     seqs = common.load_splits(args)
     common.run_lockstep(seqs, common.make_detector(args), [], [NpzSink(args.npz_dir)])
     print(f"wrote {len(seqs)} files to {args.npz_dir}")
