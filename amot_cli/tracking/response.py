@@ -35,7 +35,7 @@ from amot_cli.detections import ReidFrame
 
 TILE_FLOATS = 1 << 19
 MIN_BLOCK_CELLS = 2048
-RANK = 12                  # p, dimension of the per-map subspace of the bound
+RANK = 16                  # p, dimension of the per-map subspace of the bound
 BOUND_CHUNK = 2048         # cells per tile of the bound pass
 FALLBACK_FRACTION = 0.25   # union of candidate cells above this share of HW -> dense
 MIN_QUERIES_TO_SUMMARIZE = 8   # fewer queries on an unsummarised map -> dense
