@@ -6,8 +6,11 @@ product; its argmax along the cells gives each query's peak cell, mapped to imag
 (sub-cell ``reg`` offset and letterbox undone) by ``ReidFrame.cells_to_image``. float32
 throughout (float16 has no BLAS path in NumPy).
 
-Two exact paths, same result (argmax cell, ties -> the lowest flat index, as ``np.argmax``
-over the full product):
+Two exact paths, same result: the argmax cell of the full product, ties -> the lowest flat
+index. float32 BLAS may round one column differently by an ulp depending on where it falls in
+a block (so even a blocked and a one-shot product can disagree on exact ties); both paths
+therefore re-score every cell within ``TIE_TOL`` of the float32 maximum in float64 with one
+fixed summation order, so duplicated columns tie exactly and the lowest index wins.
 
 * **dense** -- the full product over column blocks so the (M, block) similarity tile stays in
   cache (about ``TILE_FLOATS`` floats, at least ``MIN_BLOCK_CELLS`` cells).
@@ -38,7 +41,7 @@ MIN_BLOCK_CELLS = 2048
 RANK = 16                  # p, dimension of the per-map subspace of the bound
 BOUND_CHUNK = 2048         # cells per tile of the bound pass
 FALLBACK_FRACTION = 0.25   # union of candidate cells above this share of HW -> dense
-MIN_QUERIES_TO_SUMMARIZE = 8   # fewer queries on an unsummarised map -> dense
+MIN_QUERIES_TO_SUMMARIZE = 16   # fewer queries on an unsummarised map -> dense (~RANK)
 NORM_TOL = 1e-5            # slack on ||x_k|| <= 1 and on float32 orthonormality of B
 MARGIN = 1e-4              # relative slack of the bound test (float32 rounding)
 TIE_TOL = 2e-5             # relative: float32 values this close are re-scored (float64)
