@@ -143,6 +143,13 @@ def test_pruned_edge_cases():
                                   _reference(qs, small))
 
 
+def test_map_with_long_columns_is_not_pruned():
+    emap = 2.0 * _smooth_map(30, 40, seed=8)          # breaks the norm <= 1 contract
+    q = _queries_from(emap / 2.0, 30, 0.02)
+    np.testing.assert_array_equal(argmax_cells(q, emap, method="pruned")[0], _reference(q, emap))
+    assert resp.cached_summary(emap).prunes is False
+
+
 def test_random_maps_fall_back_and_auto_stops_summarising():
     rng = np.random.default_rng(7)
     q = rng.standard_normal((20, 128)).astype(np.float32)

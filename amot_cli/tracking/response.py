@@ -124,12 +124,16 @@ def summarize(reid_map_dhw: NDArray[np.float32]) -> MapSummary:
     np.matmul(np.ascontiguousarray(basis.T), x, out=rows[:p])
     # e_k^2 = ||x_k||^2 - ||a_k||^2 <= 1 + tol - ||a_k||^2 (float32 sums: a few 1e-7 off)
     e2 = np.einsum("ph,ph->h", rows[:p], rows[:p])
+    # ||a_k|| > 1 proves a column longer than 1 (contract broken): never prune on this map.
+    # (Columns longer than 1 but mostly outside the subspace go unnoticed: the contract holds
+    # for every map the detector makes, ``decode.normalise_columns``.)
+    unit = bool(e2.max(initial=0.0) <= 1.0 + NORM_TOL)
     np.subtract(1.0 + NORM_TOL, e2, out=e2)
     np.maximum(e2, 0.0, out=e2)
     e2 += NORM_TOL
     np.sqrt(e2, out=rows[p])
     rows[p + 1] = 1.0
-    summary = MapSummary(basis, rows, np.ascontiguousarray(rows[:p, ::_LB_STRIDE]))
+    summary = MapSummary(basis, rows, np.ascontiguousarray(rows[:p, ::_LB_STRIDE]), unit)
     key = id(reid_map_dhw)
     _SUMMARIES[key] = (weakref.ref(reid_map_dhw), summary)
     weakref.finalize(reid_map_dhw, _SUMMARIES.pop, key, None)
