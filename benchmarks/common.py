@@ -2,9 +2,11 @@
 per frame feeding many trackers in lockstep, evaluation, machine notes and result files.
 
 The network runs ONCE per frame; the same ``Detections`` + ``ReidFrame`` go to every
-tracker (one :class:`~amot_cli.tracking.tracker.Tracker` per :class:`TrackerSpec`). A spec
-with ``stride = s`` is fed frames 1, 1+s, 1+2s, ... of the same pass (original frame numbers
-kept) and is evaluated against the ground truth of exactly those frames. A stride-s tracker
+tracker, one :class:`~amot_cli.tracking.tracker.Tracker` per :class:`TrackerSpec` (trackers
+that use the ReID map get their own, untimed copy of it, so that none pays for or profits
+from another's cached per-map summary). A spec with ``stride = s`` is fed frames 1, 1+s,
+1+2s, ... of the same pass (original frame numbers kept) and is evaluated against the
+ground truth of exactly those frames. A stride-s tracker
 is built with ``frame_rate = fps / s`` (the rate it actually sees frames at, so a Lost track
 survives the same wall-clock time as at stride 1, as ``amot track --frame-stride`` does).
 
@@ -14,6 +16,7 @@ the five VisDrone classes evaluated on their own rows, summed over classes (``CO
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import os
@@ -55,10 +58,6 @@ class Split:
     num_seqs: int
     frames: int
 
-    def command(self, out: Path) -> str:
-        return (f"amot synth {out / self.name} --preset {self.preset} --num-seqs {self.num_seqs} "
-                f"--frames {self.frames} --seed {self.seed}")
-
 
 def default_splits(frames: int = 80, num_seqs: int = 10) -> list[Split]:
     """The fixed benchmark split: ``uav`` seed 2000 and ``hard`` seed 3000."""
@@ -84,19 +83,16 @@ def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
     want = {"preset": split.preset, "seed": split.seed, "num_seqs": split.num_seqs,
             "frames": split.frames, "size": [1280, 720], "fps": 30.0}
     if not (marker.is_file() and json.loads(marker.read_text()) == want):
-        print(f"writing split {split.name}: {split.command(data_dir)}", file=sys.stderr)
+        print(f"writing split: amot synth {root} --preset {split.preset} --num-seqs {split.num_seqs} "
+              f"--frames {split.frames} --seed {split.seed}", file=sys.stderr)
         written = write_sequences(root, split.num_seqs, split.frames, split.seed, split.preset,
                                   overwrite=True)
         want["sequences"] = [w.name for w in written]
         marker.write_text(json.dumps(want, indent=1))
         want.pop("sequences")
-    names = json.loads(marker.read_text())["sequences"]
-    out = []
-    for name in names:
-        src = open_mot(root / name)
-        out.append(BenchSeq(split.name, name, root / name, read_mot(root / name / "gt" / "gt.txt"),
-                             int(src.num_frames or 0), float(src.fps)))
-    return out
+    srcs = [open_mot(root / name) for name in json.loads(marker.read_text())["sequences"]]
+    return [BenchSeq(split.name, src.name, src.path, read_mot(src.path / "gt" / "gt.txt"),
+                     int(src.num_frames or 0), float(src.fps)) for src in srcs]
 
 
 def load_splits(args: argparse.Namespace) -> list[BenchSeq]:
@@ -166,6 +162,11 @@ class TrackerSink:
     def frame(self, number: int, dets: Detections, reid: ReidFrame, image_hw: tuple[int, int]) -> None:
         if (number - 1) % self.run.spec.stride or self._tracker is None:
             return
+        cfg = self.run.spec.config
+        if reid is not None and (cfg.amc or cfg.mtc):
+            # Own copy of the map: the response module caches a per-map summary on the array,
+            # which would otherwise be paid by the first tracker and reused by the others.
+            reid = dataclasses.replace(reid, reid_map_dhw=reid.reid_map_dhw.copy())
         t0 = time.perf_counter()
         out = self._tracker.update(dets, reid, image_hw)
         self.run.update_s += time.perf_counter() - t0
@@ -177,16 +178,13 @@ class TrackerSink:
                            out.scores, out.classes))
 
     def end(self, seq: BenchSeq) -> None:
-        self.run.tables[seq.name] = rows_to_table(self._rows)
-
-
-def rows_to_table(rows: Sequence[tuple[np.ndarray, ...]]) -> MotTable:
-    """(frames, ids, boxes_xywh, scores, classes) chunks -> one MotTable."""
-    if not rows:
-        return MotTable.empty()
-    f, i, b, s, c = (np.concatenate(col) for col in zip(*rows))
-    return MotTable(f.astype(np.int32), i.astype(np.int32), b.reshape(-1, 4).astype(np.float64),
-                    s.astype(np.float32), c.astype(np.int32), np.full(len(f), -1, np.float32))
+        if not self._rows:
+            self.run.tables[seq.name] = MotTable.empty()
+            return
+        f, i, b, s, c = (np.concatenate(col) for col in zip(*self._rows))
+        self.run.tables[seq.name] = MotTable(f.astype(np.int32), i.astype(np.int32),
+                                             b.reshape(-1, 4).astype(np.float64), s.astype(np.float32),
+                                             c.astype(np.int32), np.full(len(f), -1, np.float32))
 
 
 @dataclass
@@ -235,10 +233,6 @@ def stride_gt(gt: MotTable, stride: int) -> MotTable:
     return gt if stride == 1 else gt.select((gt.frames - 1) % stride == 0)
 
 
-def pick(metrics: dict[str, Any]) -> dict[str, float | int]:
-    return {k: metrics[k] for k in METRIC_KEYS if k in metrics}
-
-
 def evaluate_tables_by_split(seqs: Sequence[BenchSeq], tables: dict[str, MotTable], stride: int = 1
                              ) -> dict[str, dict[str, dict[str, Any]]]:
     """``{split or "combined": {row: metrics}}`` for result tables keyed by sequence name;
@@ -252,7 +246,7 @@ def evaluate_tables_by_split(seqs: Sequence[BenchSeq], tables: dict[str, MotTabl
     for group, members in groups.items():
         report = evaluate_tables({s.name: (stride_gt(s.gt, stride), tables.get(s.name, MotTable.empty()),
                                            s.num_frames) for s in members}, fmt="visdrone")
-        out[group] = {row: pick(m) for row, m in report.combined.items()}
+        out[group] = {row: {k: m[k] for k in METRIC_KEYS if k in m} for row, m in report.combined.items()}
     return out
 
 
@@ -312,15 +306,14 @@ def make_detector(args: argparse.Namespace) -> OnnxDetector:
 
 def training_jobs() -> list[str]:
     """Command lines of running ``export.train`` processes (they load the machine)."""
-    found = []
-    for pid in os.listdir("/proc"):
-        if pid.isdigit():
-            try:
-                cmd = (Path("/proc") / pid / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
-            except OSError:
-                continue
-            if "export.train" in cmd and cmd not in found:
-                found.append(cmd)
+    found: list[str] = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            cmd = cmdline.read_bytes().replace(b"\0", b" ").decode().strip()
+        except OSError:
+            continue
+        if "export.train" in cmd and cmd not in found:
+            found.append(cmd)
     return found
 
 
