@@ -6,6 +6,7 @@ needs torch when it actually runs.
 from __future__ import annotations
 
 import importlib
+import os
 import importlib.util
 import sys
 
@@ -62,6 +63,11 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: user errors become one line on stderr and a non-zero exit code."""
+    # One BLAS thread: onnxruntime owns the cores, and a multi-threaded OpenBLAS both collapses
+    # under contention (measured in benchmarks/results/association.md) and can deadlock when
+    # ffmpeg is forked during a BLAS call. Set before NumPy is first imported; users may override.
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
     try:
         cli.main(args=argv, prog_name="amot", standalone_mode=False)

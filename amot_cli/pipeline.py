@@ -186,6 +186,8 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
             if isinstance(item, Exception):
                 raise item
             number, image, decode_s = item
+            if writer is not None and res.frames == 0:
+                writer.video.open(image.shape[1], image.shape[0])  # fork ffmpeg outside BLAS calls
             t0 = time.perf_counter()
             tensor, lb = detector.preprocess(image)
             t1 = time.perf_counter()

@@ -28,7 +28,12 @@ class H264Writer:
         self._size: tuple[int, int] | None = None
         self.frames = 0
 
-    def _open(self, width: int, height: int) -> None:
+    def open(self, width: int, height: int) -> None:
+        """Start ffmpeg for frames of ``width`` x ``height`` (``write`` does it on the first frame).
+
+        Starting ffmpeg forks; call this from the thread that runs NumPy/BLAS work, not
+        concurrently with it (OpenBLAS' fork handler can deadlock a running BLAS call).
+        """
         try:
             import imageio_ffmpeg
         except ImportError:  # pragma: no cover - a declared dependency
@@ -46,7 +51,7 @@ class H264Writer:
     def write(self, frame_bgr: NDArray[np.uint8]) -> None:
         h, w = frame_bgr.shape[:2]
         if self._gen is None:
-            self._open(w, h)
+            self.open(w, h)
         elif (w, h) != self._size:
             raise AmotError(f"{self.path.name}: frame size changed from {self._size} to {(w, h)}")
         self._gen.send(np.ascontiguousarray(frame_bgr))
