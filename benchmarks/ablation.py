@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from amot_cli.tracking.config import TrackerConfig
 
@@ -60,8 +61,8 @@ NOTES = [
 ]
 
 
-def finish(args: argparse.Namespace, seqs: list, runs: dict, det: common.DetectorStats,
-           detector: object) -> dict:
+def finish(args: argparse.Namespace, seqs: list[common.BenchSeq], runs: dict[str, common.TrackerRun],
+           det: common.DetectorStats, detector: common.OnnxDetector) -> dict[str, Any]:
     return common.finish_benchmark(NAME, "Ablation: components and AMC directions", args, seqs,
                                    specs(args), runs, det, detector, tables(), NOTES)
 

@@ -77,19 +77,18 @@ class BenchSeq:
 
 
 def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
-    """Write the split under ``data_dir/<split.name>`` unless an identical one is there."""
-    root = data_dir / split.name
+    """Write the split under ``data_dir/<name>-n<num_seqs>-f<frames>`` unless it is there."""
+    root = data_dir / f"{split.name}-n{split.num_seqs}-f{split.frames}"
     marker = root / "split.json"
     want = {"preset": split.preset, "seed": split.seed, "num_seqs": split.num_seqs,
             "frames": split.frames, "size": [1280, 720], "fps": 30.0}
-    if not (marker.is_file() and json.loads(marker.read_text()) == want):
+    have = json.loads(marker.read_text()) if marker.is_file() else {}
+    if {k: v for k, v in have.items() if k != "sequences"} != want or "sequences" not in have:
         print(f"writing split: amot synth {root} --preset {split.preset} --num-seqs {split.num_seqs} "
               f"--frames {split.frames} --seed {split.seed}", file=sys.stderr)
         written = write_sequences(root, split.num_seqs, split.frames, split.seed, split.preset,
                                   overwrite=True)
-        want["sequences"] = [w.name for w in written]
-        marker.write_text(json.dumps(want, indent=1))
-        want.pop("sequences")
+        marker.write_text(json.dumps({**want, "sequences": [w.name for w in written]}, indent=1))
     srcs = [open_mot(root / name) for name in json.loads(marker.read_text())["sequences"]]
     return [BenchSeq(split.name, src.name, src.path, read_mot(src.path / "gt" / "gt.txt"),
                      int(src.num_frames or 0), float(src.fps)) for src in srcs]

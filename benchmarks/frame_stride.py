@@ -115,8 +115,8 @@ def speed_table(strides: list[int], keys: list[str]) -> Any:
     return render
 
 
-def finish(args: argparse.Namespace, seqs: list, runs: dict, det: common.DetectorStats,
-           detector: object) -> dict:
+def finish(args: argparse.Namespace, seqs: list[common.BenchSeq], runs: dict[str, common.TrackerRun],
+           det: common.DetectorStats, detector: common.OnnxDetector) -> dict[str, Any]:
     peer_results, info = ({}, {"skipped": "--no-peers"}) if args.no_peers else run_peers(args, seqs)
     keys = [*OURS, *PEERS]
     notes = ["Same detections and embeddings for every tracker; peers run per class (one instance "

@@ -92,6 +92,9 @@ def main(argv: list[str] | None = None) -> None:
                     "--blas-threads", str(args.blas_threads),
                     "--out", args.out, *MODES[mode]["speed"]])
         timings["speed"] = time.perf_counter() - t0
+    elif speed.rerender(args.out):
+        print("speed: kept the last speed.json, re-rendered speed.md with the new tracker times",
+              file=sys.stderr)
     timings["total"] = sum(timings.values())
     Path(args.out, "run_all.json").write_text(json.dumps(
         {"mode": mode, "argv": argv, "timings_s": {k: round(v, 1) for k, v in timings.items()},

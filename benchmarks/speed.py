@@ -118,6 +118,16 @@ def render(payload: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def rerender(out_dir: str | Path) -> bool:
+    """Rewrite speed.md from speed.json (e.g. after frame_stride.json changed); False if none."""
+    path = Path(out_dir) / f"{NAME}.json"
+    if not path.is_file():
+        return False
+    payload = json.loads(path.read_text())
+    (Path(out_dir) / f"{NAME}.md").write_text(render(payload) + "\n")
+    return True
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=[str(common.REPO / "models" / common.FP32_MODEL),

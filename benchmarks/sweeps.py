@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from amot_cli.tracking.config import TrackerConfig
 
@@ -55,8 +56,8 @@ def tables() -> list[Table]:
             *common.split_tables("Unified cost form (σ = 5, λ = 3)", forms)]
 
 
-def finish(args: argparse.Namespace, seqs: list, runs: dict, det: common.DetectorStats,
-           detector: object) -> dict:
+def finish(args: argparse.Namespace, seqs: list[common.BenchSeq], runs: dict[str, common.TrackerRun],
+           det: common.DetectorStats, detector: common.OnnxDetector) -> dict[str, Any]:
     notes = ["All rows are `preset(\"amot\", <field>=value)`; the defaults σ = 5, λ = 3, form 1 "
              "are one and the same tracker."]
     return common.finish_benchmark(NAME, "Sweeps: σ, λ and C_uni forms", args, seqs, specs(args), runs,
