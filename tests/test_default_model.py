@@ -1,0 +1,66 @@
+"""The bundled default model: contract metadata, output shapes, and that it really detects."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amot_cli.detect.onnx_model import OnnxDetector
+from amot_cli.metrics.detection import APAccumulator
+from amot_cli.synth import iter_sequence
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+FP32, INT8 = MODELS / "amot-synth-s.onnx", MODELS / "amot-synth-s-int8.onnx"
+CONTRACT_KEYS = {"amot.contract", "amot.input_size", "amot.stride", "amot.classes", "amot.hm_sigmoid",
+                 "amot.wh_format", "amot.channel_order", "amot.input_scale", "amot.input_mean",
+                 "amot.input_std", "amot.pad_value", "amot.reid_dim", "amot.source"}
+
+
+def test_files_exist_and_are_small() -> None:
+    assert FP32.is_file() and INT8.is_file()
+    assert FP32.stat().st_size + INT8.stat().st_size <= 20 * 2**20
+
+
+@pytest.mark.parametrize("path", [FP32, INT8], ids=["fp32", "int8"])
+def test_contract_metadata_and_shapes(path: Path) -> None:
+    onnx = pytest.importorskip("onnx")
+    model = onnx.load(str(path))
+    props = {p.key: p.value for p in model.metadata_props}
+    assert CONTRACT_KEYS <= set(props)
+    assert props["amot.contract"] == "1" and props["amot.input_size"] == "384x672"
+    assert json.loads(props["amot.classes"]) == ["pedestrian", "car", "van", "truck", "bus"]
+    assert props["amot.hm_sigmoid"] == "true" and props["amot.wh_format"] == "wh"
+    assert props["amot.reid_dim"] == "128" and props["amot.stride"] == "4"
+    det = OnnxDetector(path, threads=2)
+    x = np.random.default_rng(0).random((1, 3, 384, 672), dtype=np.float32)
+    out = det.run(x)
+    assert {k: v.shape for k, v in out.items()} == {
+        "hm": (1, 5, 96, 168), "wh": (1, 2, 96, 168), "reg": (1, 2, 96, 168), "id": (1, 128, 96, 168)}
+    assert 0.0 <= out["hm"].min() and out["hm"].max() <= 1.0  # sigmoid inside the graph
+    out2 = det.run(np.zeros((1, 3, 256, 448), np.float32))  # dynamic input size
+    assert out2["hm"].shape == (1, 5, 64, 112)
+
+
+@pytest.fixture(scope="module")
+def held_out_frames():
+    return list(iter_sequence("uav", seed=4242, num_frames=24, jpeg=True))[::3]
+
+
+def _ap(path: Path, frames) -> dict[int, float]:
+    det = OnnxDetector(path, threads=2, min_score=0.05)
+    acc = APAccumulator()
+    for f in frames:
+        d, _ = det.detect(f.image_bgr)
+        gt = f.boxes_xywh
+        acc.add(d.boxes_xyxy, d.scores, d.classes, np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]], f.classes,
+                f.visibility < 0.25)
+    return acc.result()
+
+
+def test_detects_cars_and_pedestrians_on_unseen_scenes(held_out_frames) -> None:
+    fp32 = _ap(FP32, held_out_frames)
+    int8 = _ap(INT8, held_out_frames)
+    assert fp32[4] >= 0.8 and fp32[1] >= 0.5  # car, pedestrian (8 frames: a sanity bound, not the benchmark)
+    assert int8[4] >= fp32[4] - 0.05
