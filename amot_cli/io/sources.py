@@ -4,6 +4,7 @@
 folders, batch folders, globs) into uniquely named sequences and collects per-input failures.
 :meth:`FrameSource.frames` yields ``(frame_number, BGR uint8 (H, W, 3))`` with 1-based frame
 numbers in the original numbering (the n-th video frame / the n-th image in natural name order).
+A video ``clip.mp4`` with a ``clip.gt.txt`` beside it (MOTChallenge rows) has that ground truth.
 
 Damaged inputs (behaviour determined with OpenCV 4.x/5.x + its bundled FFmpeg):
 
@@ -228,10 +229,12 @@ def open_video(path: Path) -> FrameSource:
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
+    gt = path.with_name(f"{path.stem}.gt.txt")  # ground truth beside a clip (as in samples/)
     return FrameSource(name=path.stem, path=path, kind="video",
                        fps=float(fps) if fps and 0 < fps < 1000 else 30.0,
                        num_frames=count if count > 0 else None,
-                       size=(frame.shape[1], frame.shape[0]))
+                       size=(frame.shape[1], frame.shape[0]),
+                       gt_path=gt if gt.is_file() else None, gt_format="mot" if gt.is_file() else None)
 
 
 def _read_seqinfo(ini: Path) -> dict[str, str]:
