@@ -98,13 +98,14 @@ def _shape_preprocess(src: Path, dst: Path) -> Path:
     falls back to ONNX shape inference only, then to ``src``, if it fails."""
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
-    for kwargs in ({}, {"skip_symbolic_shape": True}):
-        try:
-            quant_pre_process(str(src), str(dst), **kwargs)
-            return dst
-        except Exception:  # noqa: BLE001 - best-effort step; quantization works without it
-            continue
-    return src
+    # Symbolic shape inference cannot resolve these dynamic-size graphs (Resize, DeformConv) and,
+    # when it gives up, dumps sym_shape_infer_temp.onnx + a .data file into the working
+    # directory; ONNX's own shape inference is enough for quantization.
+    try:
+        quant_pre_process(str(src), str(dst), skip_symbolic_shape=True)
+        return dst
+    except Exception:  # noqa: BLE001 - best-effort step; quantization works without it
+        return src
 
 
 def quantize_int8(fp32_path: str | Path, out_path: str | Path,
