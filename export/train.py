@@ -42,10 +42,13 @@ def _hw(text: str) -> tuple[int, int]:
     return h, w
 
 
-def lr_at(step: int, total: int, base: float, warmup: int = 200) -> float:
+def lr_at(step: int, total: int, base: float, warmup: int = 200, time_fraction: float = 0.0) -> float:
+    """Linear warm-up, then cosine decay to 1 % over the run; the run's progress is the larger of
+    the step fraction and the fraction of the time limit used, so a time-limited run still ends
+    at the low learning rate."""
     if step < warmup:
         return base * (step + 1) / warmup
-    t = (step - warmup) / max(1, total - warmup)
+    t = max((step - warmup) / max(1, total - warmup), time_fraction)
     return 1e-2 * base + (base - 1e-2 * base) * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
 
@@ -73,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     model = JDESmall(len(DEFAULT_CLASSES))
     crit = JDELoss(128, args.num_ids)
     opt = torch.optim.AdamW(list(model.parameters()) + list(crit.parameters()), lr=args.lr, weight_decay=1e-4)
-    step = 0
+    step, elapsed_before = 0, 0.0
     last = args.out / "last.pt"
     if args.resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
@@ -81,17 +84,19 @@ def main(argv: list[str] | None = None) -> int:
         crit.load_state_dict(ck["loss"])
         opt.load_state_dict(ck["optimizer"])
         step = ck["step"]
+        elapsed_before = float(ck.get("elapsed_s", 0.0))
     print(f"params {count_parameters(model)}; start step {step}", flush=True)
     loader = DataLoader(_Batches(args.seed + step, args.batch, args.input, args.crop, args.num_ids),
                         batch_size=None, num_workers=args.workers, prefetch_factor=2 if args.workers else None,
                         persistent_workers=bool(args.workers))
-    t0 = time.time()
+    t0 = time.time() - elapsed_before  # time limits count the whole run, resumes included
+    limit_s = args.time_limit_min * 60
     log = open(args.out / "train.log", "a")
 
     def save() -> None:
         tmp = args.out / "last.pt.tmp"
         torch.save({"model": model.state_dict(), "loss": crit.state_dict(), "optimizer": opt.state_dict(),
-                    "step": step, "args": {k: str(v) for k, v in vars(args).items()},
+                    "step": step, "elapsed_s": time.time() - t0, "args": {k: str(v) for k, v in vars(args).items()},
                     "classes": list(DEFAULT_CLASSES)}, tmp)
         os.replace(tmp, last)
 
@@ -101,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         if step >= args.steps:
             break
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, args.steps, args.lr)
+            g["lr"] = lr_at(step, args.steps, args.lr,
+                            time_fraction=(time.time() - t0) / limit_s if limit_s else 0.0)
         out = model(batch["images"])
         loss, parts = crit(out, batch)
         opt.zero_grad(set_to_none=True)
@@ -121,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             running = {}
         if step % args.ckpt_every == 0:
             save()
-        if args.time_limit_min and time.time() - t0 > args.time_limit_min * 60:
+        if limit_s and time.time() - t0 > limit_s:
             print(f"time limit reached at step {step}", flush=True)
             break
     save()
