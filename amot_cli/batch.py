@@ -170,13 +170,19 @@ def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDete
                 pool.shutdown(wait=True, cancel_futures=True)
         return batch
 
+    def frames_of(src: FrameSource) -> int | None:
+        if src.num_frames is None:
+            return None
+        n = -(-src.num_frames // opts.frame_stride)
+        return min(n, opts.max_frames) if opts.max_frames else n
+
     bar = ProgressLine(enabled=not quiet)
+    batch_total = sum(frames_of(s) or 0 for s in todo) if len(todo) > 1 else 0
+    batch_done = 0
     for k, src in enumerate(todo, 1):
-        total = src.num_frames
-        if total is not None:
-            total = -(-total // opts.frame_stride)
-            total = min(total, opts.max_frames) if opts.max_frames else total
-        bar.start(f"[{k}/{len(todo)}] {src.name}", total)
+        total = frames_of(src)
+        bar.start(f"[{k}/{len(todo)}] {src.name}", total, batch_done, batch_total)
+        batch_done += total or 0
         try:
             res = track_sequence(src, detector, config, out_dir, opts, progress=bar.update)
             bar.end()

@@ -14,9 +14,12 @@ class ProgressLine:
         self.interval_s = interval_s
         self._last = 0.0
         self.prefix, self.total = "", None
+        self.batch_done, self.batch_total = 0, 0
 
-    def start(self, prefix: str, total: int | None) -> None:
+    def start(self, prefix: str, total: int | None, batch_done: int = 0, batch_total: int = 0) -> None:
+        """A new sequence of ``total`` frames; ``batch_done``/``batch_total`` frames of the batch."""
         self.prefix, self.total, self._last = prefix, total, 0.0
+        self.batch_done, self.batch_total = batch_done, batch_total
 
     def update(self, done: int, elapsed_s: float) -> None:
         if not self.enabled:
@@ -33,6 +36,8 @@ class ProgressLine:
             text = f"{self.prefix} |{bar}| {done}/{self.total} {fps:5.1f} fps ETA {int(eta // 60)}:{int(eta % 60):02d}"
         else:
             text = f"{self.prefix} {done} frames {fps:5.1f} fps"
+        if self.batch_total:
+            text += f" | batch {min(100, 100 * (self.batch_done + done) // self.batch_total)}%"
         self.stream.write("\r" + text[:160] + "\033[K")
         self.stream.flush()
 
