@@ -205,7 +205,8 @@ def run_lockstep(seqs: Iterable[BenchSeq], detector: OnnxDetector, specs: Sequen
         sink = by_key.setdefault(key, TrackerSink(spec))
         if names.setdefault(spec.name, sink) is not sink:
             raise ValueError(f"tracker spec name {spec.name!r} used for two different configs")
-    sinks = [*by_key.values(), *extra_sinks]
+    trackers = list(by_key.values())
+    sinks = [*trackers, *extra_sinks]
     stats = DetectorStats()
     for seq in seqs:
         t_seq = time.perf_counter()
@@ -215,8 +216,11 @@ def run_lockstep(seqs: Iterable[BenchSeq], detector: OnnxDetector, specs: Sequen
             t0 = time.perf_counter()
             dets, reid = detector.detect(image)
             stats.seconds += time.perf_counter() - t0
+            # Rotate the order each frame: the trackers right after the network run while
+            # onnxruntime's threads still spin, so a fixed order would bias their timings.
+            k = stats.frames % max(len(trackers), 1)
             stats.frames += 1
-            for sink in sinks:
+            for sink in [*trackers[k:], *trackers[:k], *extra_sinks]:
                 sink.frame(number, dets, reid, image.shape[:2])
         for sink in sinks:
             sink.end(seq)
