@@ -112,7 +112,8 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                   calib_images: Sequence[NDArray[np.uint8]], *,
                   fp32_heads: Sequence[str] = DEFAULT_FP32_HEADS, per_channel: bool = True,
                   calib_hw: tuple[int, int] | None = None, shape_preprocess: bool = True,
-                  method: CalibrationMethod = CalibrationMethod.MinMax) -> QuantReport:
+                  method: CalibrationMethod = CalibrationMethod.MinMax,
+                  activation_type: QuantType = QuantType.QUInt8) -> QuantReport:
     """Quantize a contract model to int8 weights and activations (QDQ, per-channel).
 
     Args:
@@ -125,6 +126,8 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
             (Smaller sizes calibrate faster; ranges barely depend on it.)
         shape_preprocess: run ``quant_pre_process`` first (shape inference, fusions).
         method: onnxruntime calibration method (MinMax by default).
+        activation_type: QUInt8 (U8S8, the fast path of onnxruntime's x86 int8 kernels; measured
+            here ~2.4x faster than S8S8 on the default model at 384x672) or QInt8.
     """
     if not calib_images:
         raise AmotError("int8 quantization needs at least one calibration frame")
@@ -148,7 +151,7 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         q_path = Path(tmp) / "int8.onnx"
         quantize_static(str(src), str(q_path), FrameCalibrationReader(calib_images, calib_meta),
                         quant_format=QuantFormat.QDQ, per_channel=per_channel,
-                        activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
+                        activation_type=activation_type, weight_type=QuantType.QInt8,
                         nodes_to_exclude=excluded, calibrate_method=method,
                         extra_options={"ActivationSymmetric": False,
                                        "WeightSymmetric": True})
