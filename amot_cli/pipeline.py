@@ -1,7 +1,7 @@
 """Track one sequence end to end: decode -> detect -> associate -> write.
 
-Three stages overlap in threads joined by bounded queues: a reader decodes frames ahead, the
-main thread runs the network and the tracker (onnxruntime and OpenCV release the GIL), and
+Three stages overlap in threads joined by bounded queues: a reader decodes and letterboxes
+frames ahead, the main thread runs the network and the tracker (onnxruntime and OpenCV release the GIL), and
 a writer thread draws and encodes the annotated video. Outputs are written under temporary
 names and renamed when complete; an interrupted sequence leaves nothing behind, and a source
 that breaks mid-way keeps what was tracked up to the broken frame.
@@ -73,11 +73,13 @@ class SequenceResult:
 
 
 class _Reader(threading.Thread):
-    """Decodes frames ahead into a bounded queue: items (frame_number, image, decode_s)."""
+    """Decodes and pre-processes frames ahead into a bounded queue: items
+    (frame_number, image, (input tensor, letterbox), decode_s, preprocess_s)."""
 
-    def __init__(self, source: FrameSource, opts: TrackOptions, stop: threading.Event) -> None:
+    def __init__(self, source: FrameSource, opts: TrackOptions, stop: threading.Event,
+                 prepare: Callable[[np.ndarray], tuple]) -> None:
         super().__init__(daemon=True, name=f"decode-{source.name}")
-        self.source, self.opts, self.stop = source, opts, stop
+        self.source, self.opts, self.stop, self.prepare = source, opts, stop, prepare
         self.out: queue.Queue = queue.Queue(maxsize=6)
 
     def _put(self, item: object) -> bool:
@@ -98,7 +100,9 @@ class _Reader(threading.Thread):
                     number, image = next(frames)
                 except StopIteration:
                     break
-                if not self._put((number, image, time.perf_counter() - t0)):
+                t1 = time.perf_counter()
+                prepared = self.prepare(image)
+                if not self._put((number, image, prepared, t1 - t0, time.perf_counter() - t1)):
                     break
         except Exception as exc:  # noqa: BLE001 - handed to the main thread
             self._put(exc)
@@ -165,7 +169,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
     res = SequenceResult(source.name, str(source.path), source.kind)
     tracker = Tracker(config, frame_rate=source.fps / opts.frame_stride)
     stop = threading.Event()
-    reader = _Reader(source, opts, stop)
+    reader = _Reader(source, opts, stop, detector.preprocess)
     writer = _Writer(out_dir / f"{source.name}.mp4", source.fps / opts.frame_stride, opts) if opts.save_video else None
     totals = dict.fromkeys(STAGES, 0.0)
     assoc: dict[str, float] = {}
@@ -185,11 +189,9 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
                 continue
             if isinstance(item, Exception):
                 raise item
-            number, image, decode_s = item
+            number, image, (tensor, lb), decode_s, preprocess_s = item
             if writer is not None and res.frames == 0:
                 writer.video.open(image.shape[1], image.shape[0])  # fork ffmpeg outside BLAS calls
-            t0 = time.perf_counter()
-            tensor, lb = detector.preprocess(image)
             t1 = time.perf_counter()
             outputs = detector.run(tensor)
             t2 = time.perf_counter()
@@ -198,7 +200,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
             tracked = tracker.update(dets, reid, image.shape[:2])
             t4 = time.perf_counter()
             for k, v in zip(("decode", "preprocess", "network", "decode_heads", "association"),
-                            (decode_s, t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                            (decode_s, preprocess_s, t2 - t1, t3 - t2, t4 - t3)):
                 totals[k] += v
             for k, v in tracker.last_timings.items():
                 assoc[k] = assoc.get(k, 0.0) + v
