@@ -4,6 +4,8 @@ torch is only imported when the command runs (it is the optional ``amot[export]`
 """
 from __future__ import annotations
 
+import importlib.util
+
 import time
 from pathlib import Path
 from typing import Any
@@ -103,11 +105,10 @@ def load_calibration_frames(calib: Path | None, count: int) -> list[NDArray[np.u
 
 
 def _import_export_modules() -> dict[str, Any]:
-    try:
-        import torch  # noqa: F401
-        import onnx  # noqa: F401
-    except ImportError:
-        raise AmotError("amot export needs torch and onnx: pip install 'amot[export]'") from None
+    # The runtime never imports torch itself: only the export/ package (the optional extra) does.
+    missing = [m for m in ("torch", "onnx") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise AmotError(f"amot export needs {' and '.join(missing)}: pip install 'amot[export]'")
     from export.checkpoint import load_checkpoint
     from export.dla34 import fold_dcn_batchnorm
     from export.onnx_export import export_onnx
