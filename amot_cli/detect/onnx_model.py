@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amot_cli.detect.decode import decode_heads
-from amot_cli.detect.model_meta import REQUIRED_OUTPUTS, VISDRONE_CATEGORY, ModelMeta
+from amot_cli.detect.model_meta import REQUIRED_OUTPUTS, ModelMeta
 from amot_cli.detect.preprocess import Letterbox, preprocess
 from amot_cli.detections import Detections, ReidFrame
 from amot_cli.errors import AmotError
@@ -124,10 +124,6 @@ class OnnxDetector:
                                 f"({', '.join(self.meta.classes)})")
             self.class_mask = np.array([c in class_names for c in self.meta.classes])
         self._meta_run = ModelMeta(**{**self.meta.__dict__, "input_hw": self.input_hw})
-
-    @property
-    def category_ids(self) -> list[int]:
-        return [VISDRONE_CATEGORY.get(c, 11) for c in self.meta.classes]
 
     def preprocess(self, image_bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float32], Letterbox]:
         return preprocess(image_bgr, self._meta_run)
