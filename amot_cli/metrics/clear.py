@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from amot_cli.metrics.seqdata import EPS, SeqData
+from amot_cli.metrics.seqdata import EPS, SeqData, average_fields, sum_fields
 
 THRESHOLD = 0.5
 COUNT_FIELDS = ("CLR_TP", "CLR_FN", "CLR_FP", "IDSW", "MT", "PT", "ML", "Frag", "CLR_Frames")
@@ -118,18 +118,10 @@ def final_fields(res: Result) -> Result:
 
 def combine(results: list[Result]) -> Result:
     """Sequences (or classes, detection-averaged) combined: counts summed, scores recomputed."""
-    res = _zeros()
-    for field in SUMMED_FIELDS:
-        res[field] = sum(r[field] for r in results)
-    return final_fields(res)
+    return final_fields(sum_fields(results, SUMMED_FIELDS, _zeros()))
 
 
 def combine_class_average(results: list[Result]) -> Result:
     """Classes combined by averaging their scores (classes without any box are skipped)."""
     used = [r for r in results if r["CLR_TP"] + r["CLR_FN"] + r["CLR_FP"] > 0]
-    res = _zeros()
-    for field in COUNT_FIELDS:
-        res[field] = sum(r[field] for r in used)
-    for field in FLOAT_FIELDS:
-        res[field] = float(np.mean([r[field] for r in used])) if used else float("nan")
-    return res
+    return average_fields(used, COUNT_FIELDS, FLOAT_FIELDS, _zeros())

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from amot_cli.metrics.seqdata import SeqData
+from amot_cli.metrics.seqdata import SeqData, average_fields, sum_fields
 
 THRESHOLD = 0.5
 COUNT_FIELDS = ("IDTP", "IDFN", "IDFP")
@@ -79,18 +79,10 @@ def final_fields(res: Result) -> Result:
 
 def combine(results: list[Result]) -> Result:
     """Sequences (or classes, detection-averaged) combined: counts summed, scores recomputed."""
-    res = _zeros()
-    for field in COUNT_FIELDS:
-        res[field] = sum(r[field] for r in results)
-    return final_fields(res)
+    return final_fields(sum_fields(results, COUNT_FIELDS, _zeros()))
 
 
 def combine_class_average(results: list[Result]) -> Result:
     """Classes combined by averaging their scores (classes without any box are skipped)."""
     used = [r for r in results if r["IDTP"] + r["IDFN"] + r["IDFP"] > 0]
-    res = _zeros()
-    for field in COUNT_FIELDS:
-        res[field] = sum(r[field] for r in used)
-    for field in FLOAT_FIELDS:
-        res[field] = float(np.mean([r[field] for r in used])) if used else float("nan")
-    return res
+    return average_fields(used, COUNT_FIELDS, FLOAT_FIELDS, _zeros())

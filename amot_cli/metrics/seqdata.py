@@ -140,3 +140,21 @@ def build_seq_data(gt: MotTable, pred: MotTable, num_timesteps: int,
     return SeqData(num_timesteps=num_timesteps, gt_ids=gt_ids, tracker_ids=trk_ids,
                    similarity=sims, num_gt_ids=num_gt_ids, num_tracker_ids=num_trk_ids,
                    num_gt_dets=len(gt), num_tracker_dets=len(pred))
+
+
+def sum_fields(results: list[dict], fields: tuple[str, ...], into: dict) -> dict:
+    """``into[f] = sum of r[f]`` over ``results`` for each count field ``f`` (sequence or
+    detection-averaged class combination); returns ``into``."""
+    for field in fields:
+        into[field] = sum(r[field] for r in results)
+    return into
+
+
+def average_fields(used: list[dict], count_fields: tuple[str, ...], float_fields: tuple[str, ...],
+                   into: dict) -> dict:
+    """Class-averaged combination (TrackEval's ``combine_classes_class_averaged``): counts summed,
+    scores averaged over the ``used`` classes (NaN when none); returns ``into``."""
+    sum_fields(used, count_fields, into)
+    for field in float_fields:
+        into[field] = float(np.mean([r[field] for r in used])) if used else float("nan")
+    return into
