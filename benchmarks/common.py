@@ -466,3 +466,19 @@ def split_tables(title: str, rows: list[tuple[str, str]], note: str = "",
     """The combined table (with tracker speed) followed by the per-split table."""
     return [Table(f"{title} — combined", rows, combined, ("combined",), True, note),
             Table(f"{title} — per split", rows, per_split, ("uav", "hard"), False)]
+
+
+def standalone_main(doc: str, specs, finish, argv: list[str] | None = None, add_args=None,
+                    extra_sinks=None) -> None:
+    """The ``main`` of one benchmark script run on its own: parse the common arguments (plus
+    ``add_args``), one lockstep detector pass over the split, then the script's ``finish``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    add_common_args(ap)
+    if add_args is not None:
+        add_args(ap)
+    args = ap.parse_args(argv)
+    ensure_blas_threads(args.blas_threads)
+    seqs = load_splits(args)
+    detector = make_detector(args)
+    runs, det = run_lockstep(seqs, detector, specs(args), extra_sinks(args) if extra_sinks else ())
+    finish(args, seqs, runs, det, detector)

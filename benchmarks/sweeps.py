@@ -65,14 +65,7 @@ def finish(args: argparse.Namespace, seqs: list[common.BenchSeq], runs: dict[str
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    common.add_common_args(ap)
-    args = ap.parse_args(argv)
-    common.ensure_blas_threads(args.blas_threads)
-    seqs = common.load_splits(args)
-    detector = common.make_detector(args)
-    runs, det = common.run_lockstep(seqs, detector, specs(args))
-    finish(args, seqs, runs, det, detector)
+    common.standalone_main(__doc__, specs, finish, argv)
 
 
 if __name__ == "__main__":
