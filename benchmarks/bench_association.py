@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import functools
 import json
 import os
 import platform
@@ -39,7 +38,6 @@ import numpy as np
 from amot_cli.detections import Detections, ReidFrame
 from amot_cli.tracking import Tracker, TrackerConfig
 from amot_cli.tracking import response as resp
-from amot_cli.tracking import tracker as tracker_mod
 from amot_cli.tracking.tracker import STEPS
 
 DIM = 128
@@ -111,32 +109,42 @@ class World:
 
 
 def bench(n: int, frames: int, map_hw: tuple[int, int], warmup: int = 12) -> list[dict]:
-    """Both response methods on the same frame sequence, interleaved frame by frame."""
+    """Both response methods on the same frame sequence, interleaved frame by frame.
+
+    Also checks exactness: both methods must give identical tracker outputs on every frame.
+    Times: wall clock and this thread's CPU time (``time.thread_time``, which a loaded machine
+    inflates less: it leaves out the time other processes held the core).
+    """
     worlds = {m: World(n, map_hw, seed=n) for m in METHODS}
-    trackers = {m: Tracker(TrackerConfig.preset("amot")) for m in METHODS}
-    peaks = {"dense": functools.partial(resp.response_peaks, method="dense"),
-             "pruned": resp.response_peaks}
-    totals = {m: [] for m in METHODS}
-    steps = {m: {s: [] for s in STEPS} for m in METHODS}
+    trackers = {m: Tracker(TrackerConfig.preset("amot"), response_method="auto" if m == "pruned"
+                           else "dense") for m in METHODS}
+    totals: dict[str, list[float]] = {m: [] for m in METHODS}
+    cpu: dict[str, list[float]] = {m: [] for m in METHODS}
+    steps: dict[str, dict[str, list[float]]] = {m: {s: [] for s in STEPS} for m in METHODS}
+    mismatched_frames = 0
     for k in range(warmup + frames):
+        outs = {}
         for m in METHODS:
             dets, reid = worlds[m].frame()
             ih, iw = worlds[m].image_wh[1], worlds[m].image_wh[0]
-            tracker_mod.response_peaks = peaks[m]
-            t0 = time.perf_counter()
-            trackers[m].update(dets, reid, (ih, iw))
-            elapsed = time.perf_counter() - t0
+            c0, t0 = time.thread_time(), time.perf_counter()
+            outs[m] = trackers[m].update(dets, reid, (ih, iw))
+            elapsed, used = time.perf_counter() - t0, time.thread_time() - c0
             if k >= warmup:
                 totals[m].append(elapsed)
+                cpu[m].append(used)
                 for s in STEPS:
                     steps[m][s].append(trackers[m].last_timings[s])
-    tracker_mod.response_peaks = resp.response_peaks
+        a, b = outs["dense"], outs["pruned"]
+        mismatched_frames += not (np.array_equal(a.ids, b.ids) and np.array_equal(a.boxes_xyxy, b.boxes_xyxy))
     out = []
     for m in METHODS:
         out.append({"method": m, "map_hw": list(map_hw), "tracks": n, "detections": n,
                     "live_tracks": len(trackers[m].tracks),
                     "median_ms": float(np.median(totals[m])) * 1e3,
+                    "cpu_median_ms": float(np.median(cpu[m])) * 1e3,
                     "p90_ms": float(np.percentile(totals[m], 90)) * 1e3,
+                    "frames_with_different_outputs": mismatched_frames,
                     "steps_median_ms": {s: float(np.median(v)) * 1e3 for s, v in steps[m].items()},
                     "steps_share": {s: float(np.sum(steps[m][s]) / np.sum(totals[m])) for s in STEPS}})
     return out
@@ -151,7 +159,6 @@ def bench_real(path: Path, queries: int = 100, repeats: int = 3) -> dict:
                                    "candidates_per_query": [], "mismatches": []}
     for _ in range(repeats):
         for t in range(1, len(maps)):
-            resp._SUMMARIES.clear()
             cur, prev = np.array(maps[t]), np.array(maps[t - 1])
             for x, tq in ((cur, t - 1), (prev, t)):
                 q = np.ascontiguousarray(z[f"emb{tq}"][np.argsort(-z[f"score{tq}"])[:queries]])
@@ -160,7 +167,7 @@ def bench_real(path: Path, queries: int = 100, repeats: int = 3) -> dict:
                 t1 = time.perf_counter()
                 s = resp.summarize(x)
                 t2 = time.perf_counter()
-                cells, _ = resp.argmax_cells(q, x, method="pruned")
+                cells, _ = resp.argmax_cells(q, x, method="pruned", summary=s)
                 t3 = time.perf_counter()
                 res["dense_ms"].append((t1 - t0) * 1e3)
                 res["summarize_ms"].append((t2 - t1) * 1e3)
@@ -218,8 +225,9 @@ def main() -> int:
                 continue
             rows.append(r)
             print(f"blas={threads} {r['map_hw'][0]}x{r['map_hw'][1]} {r['method']:6s} "
-                  f"{r['tracks']:4d} tracks: median {r['median_ms']:7.2f} ms  p90 {r['p90_ms']:7.2f}"
-                  f" ms  responses {r['steps_median_ms']['responses']:6.2f} ms", flush=True)
+                  f"{r['tracks']:4d} tracks: median {r['median_ms']:7.2f} ms (cpu {r['cpu_median_ms']:7.2f})"
+                  f"  p90 {r['p90_ms']:7.2f} ms  responses {r['steps_median_ms']['responses']:6.2f} ms"
+                  f"  frames with different outputs {r['frames_with_different_outputs']}", flush=True)
         if proc.wait() != 0:
             return proc.returncode
     meta = {"date": dt.datetime.now().isoformat(timespec="seconds"), "nproc": os.cpu_count(),

@@ -8,7 +8,7 @@ from amot_cli.tracking.response import argmax_cells, response_peaks
 
 
 def test_peak_cell_to_image_pixels_hand_value():
-    # 2 x 3 map, D = 3; cell 4 = (y 1, x 1) holds e_z
+    # 2 x 3 map, D = 3; cell 4 = (y 1, x 1) holds e_z, cell 2 holds e_y, the others e_x
     emap = np.zeros((3, 6), np.float32)
     emap[0, :] = 1.0
     emap[:, 4] = [0, 0, 1]
@@ -80,9 +80,14 @@ def _reference(q: np.ndarray, emap: np.ndarray) -> np.ndarray:
     return (v >= v.max(axis=1, keepdims=True) - 1e-12).argmax(axis=1)
 
 
-@pytest.fixture(autouse=True)
-def _fresh_adaptation(monkeypatch):
-    monkeypatch.setattr(resp, "_ADAPT", {"streak": 0, "skip": 0})
+def _hinted(q: np.ndarray, emap: np.ndarray, hw: tuple[int, int], seed: int = 2) -> dict:
+    """Pruned-path keyword arguments with a summary and hints (the true peak for some queries,
+    random cells for the others: hints change the speed only)."""
+    rng = np.random.default_rng(seed)
+    hints = _reference(q, emap)
+    wrong = rng.random(len(q)) < 0.5
+    hints[wrong] = rng.integers(0, emap.shape[1], int(wrong.sum()))
+    return {"summary": resp.summarize(emap, hw), "hint_cells": hints}
 
 
 @pytest.mark.parametrize("hw", [(40, 60), (37, 53), (152, 272)])
@@ -90,18 +95,19 @@ def _fresh_adaptation(monkeypatch):
 def test_pruned_equals_full_argmax_on_smooth_fields(hw, noise, prunes):
     emap = _smooth_map(*hw, seed=hw[0])
     q = _queries_from(emap, 60, noise)
-    cells, sim = argmax_cells(q, emap, method="pruned")
     full = q @ emap
-    np.testing.assert_array_equal(cells, _reference(q, emap))
     top2 = np.sort(full, axis=1)[:, -2:]
     clear = top2[:, 1] - top2[:, 0] > 1e-5          # no float32 near-tie: plain np.argmax
-    np.testing.assert_array_equal(cells[clear], full.argmax(axis=1)[clear])
-    np.testing.assert_allclose(sim, full.max(axis=1), rtol=0, atol=1e-6)
-    s = resp.cached_summary(emap)
-    assert s is not None
+    kwargs = [{"map_hw": hw}, _hinted(q, emap, hw)]
+    for kw in kwargs:
+        cells, sim = argmax_cells(q, emap, method="pruned", **kw)
+        np.testing.assert_array_equal(cells, _reference(q, emap))
+        np.testing.assert_array_equal(cells[clear], full.argmax(axis=1)[clear])
+        np.testing.assert_allclose(sim, full.max(axis=1), rtol=0, atol=1e-6)
+    s = kwargs[1]["summary"]
     if prunes:          # queries near the map's subspace: the bound prunes almost every cell
-        assert s.stats["fallbacks"] == 0 and s.stats["candidates"] < 0.15 * emap.shape[1]
-    np.testing.assert_array_equal(argmax_cells(q, emap)[0], cells)          # auto
+        assert s.stats["fallbacks"] == 0 and s.stats["candidates"] < 0.15 * emap.shape[1] * len(q)
+    np.testing.assert_array_equal(argmax_cells(q, emap, map_hw=hw)[0], cells)          # auto
     np.testing.assert_array_equal(argmax_cells(q, emap, method="dense")[0], cells)
 
 
@@ -111,9 +117,11 @@ def test_pruned_ties_resolve_to_lowest_flat_index():
     for k in (1400, 90, 1234, 1499):               # exact duplicates, before and after 777
         emap[:, k] = target
     q = np.stack([target, target * 3.0, emap[:, 5]])   # non-unit query too
-    cells, _ = argmax_cells(q, emap, method="pruned")
-    np.testing.assert_array_equal(cells, _reference(q, emap))
-    assert cells[0] == cells[1] == 90
+    for kw in ({"map_hw": (30, 50)}, {"summary": resp.summarize(emap, (30, 50)),
+                                      "hint_cells": np.array([1499, 1234, 5])}):
+        cells, _ = argmax_cells(q, emap, method="pruned", **kw)
+        np.testing.assert_array_equal(cells, _reference(q, emap))
+        assert cells[0] == cells[1] == 90
     np.testing.assert_array_equal(argmax_cells(q, emap, method="dense")[0], cells)
     # dense path: duplicates split over blocks of 37 cells, BLAS rounding differs per block
     np.testing.assert_array_equal(argmax_cells(q, emap, block_cells=37, method="dense")[0],
@@ -125,45 +133,95 @@ def test_pruned_edge_cases():
     empty_cells, empty_sim = argmax_cells(np.zeros((0, 128), np.float32), emap, method="pruned")
     assert empty_cells.shape == (0,) and empty_sim.shape == (0,)
     one = _queries_from(emap, 1, 0.1)
-    assert argmax_cells(one, emap, method="pruned")[0][0] == (one @ emap).argmax()
+    assert argmax_cells(one, emap, method="pruned", map_hw=(20, 31))[0][0] == (one @ emap).argmax()
     # all-equal map: the bound cannot prune -> dense fallback; exact ties -> cell 0 (float32
     # BLAS alone may round identical columns differently by an ulp depending on position)
     flat = np.repeat(emap[:, :1], emap.shape[1], axis=1)
     q = _queries_from(emap, 9, 0.3)
-    cells, _ = argmax_cells(q, flat, method="pruned")
+    s = resp.summarize(flat, (20, 31))
+    cells, _ = argmax_cells(q, flat, method="pruned", summary=s)
     np.testing.assert_array_equal(cells, np.zeros(9, np.intp))
-    assert resp.cached_summary(flat).stats["fallbacks"] == 1
-    # zero columns (norm 0 <= 1) and a tiny D (basis spans everything)
+    assert s.stats["fallbacks"] == 1 and s.prunes is False
+    # zero columns (norm 0 <= 1), map sizes not a multiple of the block, a tiny D (the basis
+    # spans everything)
     holes = emap.copy()
     holes[:, ::7] = 0.0
-    np.testing.assert_array_equal(argmax_cells(q, holes, method="pruned")[0], _reference(q, holes))
+    np.testing.assert_array_equal(argmax_cells(q, holes, method="pruned", map_hw=(20, 31))[0],
+                                  _reference(q, holes))
     small = _smooth_map(9, 11, d=3, rank=2, objects=2, seed=5)
     qs = _queries_from(small, 12, 0.5)
-    np.testing.assert_array_equal(argmax_cells(qs, small, method="pruned")[0],
+    np.testing.assert_array_equal(argmax_cells(qs, small, method="pruned", map_hw=(9, 11))[0],
                                   _reference(qs, small))
+    with pytest.raises(ValueError, match="queries"):
+        argmax_cells(np.zeros((3, 5), np.float32), emap)
 
 
 def test_map_with_long_columns_is_not_pruned():
     emap = 2.0 * _smooth_map(30, 40, seed=8)          # breaks the norm <= 1 contract
     q = _queries_from(emap / 2.0, 30, 0.02)
-    np.testing.assert_array_equal(argmax_cells(q, emap, method="pruned")[0], _reference(q, emap))
-    assert resp.cached_summary(emap).prunes is False
+    s = resp.summarize(emap, (30, 40))
+    np.testing.assert_array_equal(argmax_cells(q, emap, method="pruned", summary=s)[0],
+                                  _reference(q, emap))
+    assert s.prunes is False
 
 
-def test_random_maps_fall_back_and_auto_stops_summarising():
+def test_cells_of_blocks_cover_the_map_once():
+    for hw in [(8, 12), (9, 11), (1, 5)]:
+        nb = -(-hw[0] // resp.BLOCK) * -(-hw[1] // resp.BLOCK)
+        cells = resp.cells_of_blocks(np.arange(nb), hw)
+        np.testing.assert_array_equal(cells, np.arange(hw[0] * hw[1]))
+    # block 1 of a 9 x 11 map (3 blocks per row): rows 0-3, columns 4-7
+    np.testing.assert_array_equal(resp.cells_of_blocks(np.array([1]), (9, 11)),
+                                  [r * 11 + c for r in range(4) for c in range(4, 8)])
+
+
+def test_block_bounds_hold_for_every_cell():
+    emap = _smooth_map(37, 53, seed=9)
+    s = resp.summarize(emap, (37, 53))
+    q = _queries_from(emap, 40, 0.3, seed=4)
+    p = s.basis_dp.shape[1]
+    b = q @ s.basis_dp
+    u = np.sqrt(np.maximum((q * q).sum(1) - (b * b).sum(1), 0) + resp.NORM_TOL * (q * q).sum(1))
+    ub = np.concatenate([b, np.abs(b), u[:, None]], 1) @ s.block_rows
+    exact = q @ emap
+    nb = s.block_rows.shape[1]
+    for blk in range(nb):
+        cells = resp.cells_of_blocks(np.array([blk]), (37, 53))
+        assert (exact[:, cells].max(axis=1) <= ub[:, blk] + 1e-5).all()
+        cell_ub = np.concatenate([b, u[:, None]], 1) @ s.cell_rows[:, cells]
+        assert (exact[:, cells] <= cell_ub + 1e-5).all()
+    assert s.cell_rows.shape == (p + 1, 37 * 53)
+
+
+def test_random_maps_fall_back_and_the_engine_stops_summarising():
     rng = np.random.default_rng(7)
     q = rng.standard_normal((20, 128)).astype(np.float32)
+    engine = resp.ResponseEngine()
     for k in range(resp.FAIL_STREAK + 2):
         emap = rng.standard_normal((128, 3000)).astype(np.float32)
-        emap /= np.linalg.norm(emap, axis=0)
-        np.testing.assert_array_equal(argmax_cells(q, emap)[0], _reference(q, emap))
-        assert (resp.cached_summary(emap) is None) == (k >= resp.FAIL_STREAK)
+        frame = ReidFrame(emap, np.zeros((2, 3000), np.float32), (30, 100))
+        peaks = engine.peaks(q, frame)
+        np.testing.assert_array_equal(peaks.cells, _reference(q, frame.reid_map_dhw))
+        assert (resp.SUMMARY_KEY in frame.derived) == (k < resp.FAIL_STREAK)
+    # a fresh engine (another tracker) starts summarising again: no state is shared
+    frame = ReidFrame(rng.standard_normal((128, 3000)).astype(np.float32),
+                      np.zeros((2, 3000), np.float32), (30, 100))
+    resp.ResponseEngine().peaks(q, frame)
+    assert resp.SUMMARY_KEY in frame.derived
 
 
-def test_summary_is_cached_per_map_array_and_released():
-    emap = _smooth_map(16, 24, seed=6)
-    s = resp.summarize(emap)
-    assert resp.summarize(emap) is s and resp.cached_summary(emap.copy()) is None
-    key = id(emap)
-    del emap
-    assert key not in resp._SUMMARIES
+def test_no_state_keyed_on_array_identity():
+    """An array reused in place for the next frame must give that frame's peaks (the old
+    module-level cache keyed on id(array) returned the previous map's)."""
+    buf = _smooth_map(40, 60, seed=11)
+    q = _queries_from(buf, 50, 0.02, seed=3)
+    reg = np.zeros((2, 2400), np.float32)
+    first = response_peaks(q, ReidFrame(buf, reg, (40, 60)))
+    np.testing.assert_array_equal(first.cells, _reference(q, buf))
+    new = _smooth_map(40, 60, seed=12)
+    buf[:] = new                                     # same array object, new content
+    for _ in range(2):
+        got = response_peaks(q, ReidFrame(buf, reg, (40, 60)))
+        np.testing.assert_array_equal(got.cells, _reference(q, new))
+    assert not [k for k, v in vars(resp).items()                 # no module-level state
+                if isinstance(v, (dict, list, set)) and not k.startswith("__")]

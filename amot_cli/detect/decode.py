@@ -72,5 +72,6 @@ def decode_heads(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: L
     cats = np.asarray(meta.category_ids, np.int32)[channel]
     dets = Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32), cats[valid],
                       np.ascontiguousarray(reid[:, cell[valid]].T))
-    frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y)
+    frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y,
+                      normalised=True)
     return dets, frame

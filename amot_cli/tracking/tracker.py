@@ -18,11 +18,11 @@ from typing import Callable, Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from amot_cli.detections import Detections, ReidFrame
+from amot_cli.detections import Detections, ReidFrame, check_frame_inputs
 from amot_cli.tracking import costs, kalman
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.mtc import CONTINUE, REMOVE, mtc_decide
-from amot_cli.tracking.response import Peaks, response_peaks
+from amot_cli.tracking.response import Peaks, ResponseEngine
 from amot_cli.tracking.track import Track, TrackState
 
 Idx = NDArray[np.intp]
@@ -69,10 +69,19 @@ class _Frame:
 
 class Tracker:
     """Online multi-class tracker. ``update`` once per frame, in order; ``reset`` between
-    sequences. ``last_timings`` holds the seconds spent per step (``STEPS``) last frame."""
+    sequences. ``last_timings`` holds the seconds spent per step (``STEPS``) last frame.
 
-    def __init__(self, config: TrackerConfig | None = None, frame_rate: float = 30.0) -> None:
+    config: thresholds (default ``TrackerConfig()``, the paper's); frame_rate: of the frames fed
+    (scales the Lost-track buffer); response_method: "auto", "dense" or "pruned" -- how the AMC /
+    MTC response peaks are computed (speed only, identical results; ``response.ResponseEngine``).
+    """
+
+    def __init__(self, config: TrackerConfig | None = None, frame_rate: float = 30.0,
+                 response_method: str = "auto") -> None:
         self.config = config if config is not None else TrackerConfig()
+        if not isinstance(self.config, TrackerConfig):
+            raise ValueError(f"config: expected a TrackerConfig, got {type(self.config).__name__}")
+        self.responses = ResponseEngine(response_method)
         self.frame_rate = float(frame_rate)
         self.max_time_lost = self.config.max_time_lost(self.frame_rate)
         self.last_timings: dict[str, float] = {}
@@ -85,8 +94,16 @@ class Tracker:
         self._prev_reid: ReidFrame | None = None
 
     # ------------------------------------------------------------------ the frame
-    def update(self, detections: Detections, reid: ReidFrame | None,
+    def update(self, detections: Detections, reid: ReidFrame | None = None,
                image_hw: tuple[int, int] | None = None) -> TrackedObjects:
+        """Track one frame: N detections (and this frame's ReID map for AMC / MTC; None:
+        appearance of the detections only) -> the confirmed tracks' boxes on this frame.
+
+        image_hw: (H, W) of the frame in pixels; MTC then removes tracks whose predicted box
+        centre leaves the image. Inputs are checked (``ValueError`` naming the field).
+        """
+        detections, image_hw = check_frame_inputs(
+            detections, reid, image_hw, self.tracks[0].curr_emb.shape[0] if self.tracks else None)
         cfg, self.frame_id = self.config, self.frame_id + 1
         self.last_timings = dict.fromkeys(STEPS, 0.0)
         with self._clock("bookkeeping"):
@@ -191,13 +208,14 @@ class Tracker:
         with self._clock("responses"):
             use_f = cfg.amc and cfg.amc_direction != "backward" and reid is not None
             use_b = cfg.amc and cfg.amc_direction != "forward" and self._prev_reid is not None
-            fwd = response_peaks(queries, reid) if use_f and tracks else (
-                Peaks.empty() if use_f else None)
+            fwd = self.responses.peaks(queries, reid, hint_px=means[:, :2]) if use_f and tracks \
+                else (Peaks.empty() if use_f else None)
             bwd_px = None
             if use_b:
                 bwd_px = np.full((len(dets), 2), np.nan, np.float32)
                 high = np.flatnonzero(dets.scores > cfg.high_thresh)
-                bwd_px[high] = response_peaks(dets.embeddings[high], self._prev_reid).centers_px
+                bwd_px[high] = self.responses.peaks(dets.embeddings[high], self._prev_reid,
+                                                    hint_px=d_centers[high]).centers_px
         for t, m, c in zip(tracks, means, covs):
             t.mean, t.cov = m, c
         return _Frame(tracks, means, covs, t_boxes, np.array([t.cls for t in tracks], np.int32),
@@ -215,8 +233,9 @@ class Tracker:
             outcome = np.zeros(len(left), np.int8)
             if cfg.mtc and reid is not None and len(cand):
                 # the MTC query e^{t-1} is the forward AMC query: reuse its peak if computed
-                peaks = f.fwd.centers_px[cand] if f.fwd is not None else response_peaks(
-                    np.stack([f.tracks[k].curr_emb for k in cand]), reid).centers_px
+                peaks = f.fwd.centers_px[cand] if f.fwd is not None else self.responses.peaks(
+                    np.stack([f.tracks[k].curr_emb for k in cand]), reid,
+                    hint_px=f.means[cand, :2]).centers_px
                 decided = mtc_decide(f.t_boxes[cand], peaks, f.dets.boxes_xyxy,
                                      cfg.mtc_lambda_px, cfg.mtc_overlap_iou, image_hw)
                 outcome[pos] = decided
