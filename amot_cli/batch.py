@@ -1,8 +1,10 @@
 """Run ``amot track`` over many sources: output folder, resume, parallel workers, summary, eval.
 
 ``summary.json`` (written atomically after every sequence) records per sequence the status,
-frames, tracks, per-stage timings and outputs, plus the model and the tracker config. A broken
-source is recorded and the batch goes on; the caller reports failures at the end.
+frames, tracks, per-stage timings and outputs, plus the model and the tracker config. Every
+source given appears in it: a tracked one under ``sequences`` (a partial one there and under
+``failures``), one that could not be opened under ``failures``. A broken source is recorded and
+the batch goes on; the caller reports failures at the end. ``--eval`` adds ``evaluation``.
 """
 from __future__ import annotations
 
@@ -45,6 +47,16 @@ class BatchResult:
     skipped: list[str] = field(default_factory=list)
     failures: list[tuple[str, str]] = field(default_factory=list)  # (source, one-line reason)
     interrupted: bool = False
+    summary: "Summary | None" = None
+
+
+def failure_reason(source: str, name: str | None, reason: str) -> str:
+    """``reason`` without a leading ``<source>:`` or ``<name>:`` -- the caller names the source
+    once (``half.mp4: frame 12: ...``, not ``half.mp4: half: frame 12: ...``)."""
+    for prefix in (source, name):
+        if prefix and reason.startswith(f"{prefix}: "):
+            return reason[len(prefix) + 2:]
+    return reason
 
 
 def next_run_dir(root: Path, name: str = "exp") -> Path:
@@ -94,6 +106,7 @@ class Summary:
                         "max_frames": opts.max_frames},
         }
         self.failures: list[dict] = []
+        self.evaluation: dict | None = None
 
     def complete(self, source: FrameSource, out_dir: Path, opts: TrackOptions) -> bool:
         entry = self.sequences.get(source.name)
@@ -102,13 +115,26 @@ class Summary:
         need = [out_dir / f"{source.name}.txt"] + ([out_dir / f"{source.name}.mp4"] if opts.save_video else [])
         return all(p.is_file() for p in need)
 
-    def record(self, result: SequenceResult | None = None, failure: tuple[str, str] | None = None) -> None:
+    def record(self, result: SequenceResult | None = None, failure: tuple[str, str] | None = None,
+               status: str = "failed") -> None:
+        """Add a sequence result and/or a failure ``(source, reason)`` (status ``failed``,
+        ``partial`` or ``interrupted``), then rewrite the file."""
         if result is not None:
             self.sequences[result.name] = result.to_dict()
         if failure is not None:
-            self.failures.append({"source": failure[0], "error": failure[1]})
+            self.failures.append({"source": failure[0], "status": status, "error": failure[1]})
+        self.write()
+
+    def record_evaluation(self, evaluation: dict) -> None:
+        """The ``--eval`` metrics (and gates) of this run."""
+        self.evaluation = evaluation
+        self.write()
+
+    def write(self) -> None:
         data = {**self.head, "sequences": sorted(self.sequences.values(), key=lambda s: s["name"]),
                 "failures": self.failures}
+        if self.evaluation is not None:
+            data["evaluation"] = self.evaluation
         atomic_write_text(self.path, json.dumps(data, indent=2, default=str) + "\n")
 
 
@@ -127,10 +153,18 @@ def _worker(spec: DetectorSpec, config: dict, source: FrameSource, out_dir: str,
 
 def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDetector, config: TrackerConfig,
               out_dir: Path, opts: TrackOptions, workers: int = 1, resume: bool = False,
-              quiet: bool = False, echo=print) -> BatchResult:
-    """Track every source; returns what happened to each (failures do not raise)."""
+              quiet: bool = False, echo=print, unopened: list[tuple[str, str]] = ()) -> BatchResult:
+    """Track every source; returns what happened to each (failures do not raise).
+
+    unopened: ``(input, reason)`` of the inputs that could not be opened as sources; they are
+    recorded in the summary (and the result's failures) first.
+    """
     summary = Summary(out_dir, spec, detector, config, opts, resume)
-    batch = BatchResult()
+    batch = BatchResult(summary=summary)
+    for src_text, reason in unopened:
+        reason = failure_reason(src_text, None, reason)
+        batch.failures.append((src_text, reason))
+        summary.record(failure=(src_text, reason))
     todo = []
     for src in sources:
         if resume and summary.complete(src, out_dir, opts):
@@ -141,21 +175,27 @@ def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDete
         echo(f"resume: skipping {len(batch.skipped)} complete sequence(s)")
 
     def done(src: FrameSource, res: SequenceResult | None, reason: str | None, k: int) -> None:
+        path = str(src.path)
         if res is not None:
             batch.results.append(res)
-            summary.record(res)
             if res.status != "ok":
-                batch.failures.append((str(src.path), res.error or res.status))
+                why = failure_reason(path, src.name, res.error or res.status)
+                batch.failures.append((path, why))
+                summary.record(res, failure=(path, why), status=res.status)
+            else:
+                summary.record(res)
             if not quiet:
                 fps = res.frames / res.wall_s if res.wall_s else 0.0
-                note = f"  [{res.status}: {res.error}]" if res.status != "ok" else ""
+                note = f"  [{res.status}: {failure_reason(path, src.name, res.error or '')}]" \
+                    if res.status != "ok" else ""
                 echo(f"[{k}/{len(todo)}] {res.name}: {res.frames} frames, {res.tracks} tracks, "
                      f"{fps:.1f} fps -> {res.outputs[0]}{note}")
         else:
-            batch.failures.append((str(src.path), reason or "failed"))
-            summary.record(failure=(str(src.path), reason or "failed"))
+            why = failure_reason(path, src.name, reason or "failed")
+            batch.failures.append((path, why))
+            summary.record(failure=(path, why))
             if not quiet:
-                echo(f"[{k}/{len(todo)}] {src.name}: FAILED: {reason}")
+                echo(f"[{k}/{len(todo)}] {src.name}: FAILED: {why}")
 
     if workers > 1 and len(todo) > 1:
         ctx = mp.get_context("spawn")
@@ -190,7 +230,7 @@ def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDete
         except KeyboardInterrupt:
             bar.end()
             batch.interrupted = True
-            summary.record(failure=(str(src.path), "interrupted"))
+            summary.record(failure=(str(src.path), "interrupted"), status="interrupted")
             break
         except AmotError as exc:
             bar.end()

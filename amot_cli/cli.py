@@ -6,9 +6,10 @@ needs torch when it actually runs.
 from __future__ import annotations
 
 import importlib
-import os
 import importlib.util
+import os
 import sys
+import traceback
 
 import click
 
@@ -80,8 +81,8 @@ def main(argv: list[str] | None = None) -> None:
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except AmotError as exc:
-        if debug:
-            raise
+        if debug:  # the traceback as well, but the same exit code as without --debug
+            traceback.print_exc()
         click.echo(f"amot: error: {exc}", err=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:

@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 
 from amot_cli.detect.model_meta import ModelMeta
+from amot_cli.sizes import parse_wh
 from amot_cli.synth import render_frames
 from export.jde_small import DEFAULT_CLASSES, JDESmall, count_parameters
 from export.onnx_export import export_onnx
@@ -25,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", type=Path, required=True)
     ap.add_argument("--out-dir", type=Path, default=Path("models"))
-    ap.add_argument("--input", default="384x672", help="default letterbox size HxW")
+    ap.add_argument("--input", default="672x384", help="default letterbox size WIDTHxHEIGHT")
     ap.add_argument("--calib-seed", type=int, default=7)
     ap.add_argument("--calib-frames", type=int, default=48)
     args = ap.parse_args(argv)
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     model = JDESmall(len(DEFAULT_CLASSES))
     model.load_state_dict(ck["model"])
     model.eval()
-    h, w = (int(v) for v in args.input.split("x"))
+    w, h = parse_wh(args.input, "--input", multiple_of=32)
     source = (f"{NAME}: JDESmall ({count_parameters(model)} params) trained from scratch on amot synth "
               f"scenes by export.train, step {ck['step']}")
     meta = ModelMeta(input_hw=(h, w), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source=source)

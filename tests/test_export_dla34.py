@@ -177,7 +177,7 @@ def test_bad_checkpoint_lists_problems(exported: dict, tmp_path: Path) -> None:
 def test_cli_export(exported: dict, tmp_path: Path) -> None:
     out = tmp_path / "cli.onnx"
     args = ["export", "dla34", "--checkpoint", str(exported["ckpt"]), "--out", str(out),
-            "--classes", "visdrone", "--input", "128x160"]
+            "--classes", "visdrone", "--input", "160x128"]
     result = CliRunner().invoke(cli, args)
     assert result.exit_code == 0, result.output + repr(result.exception)
     assert "max |diff|" in result.output and str(out) in result.output

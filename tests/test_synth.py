@@ -117,7 +117,9 @@ def test_synth_cli_writes_layout_and_h264_video(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--size", "12x7"], "bad size"),
+    (["--size", "12x7"], "--size 12x7: width and height must be at least 64"),
+    (["--size", "320"], "expected WIDTHxHEIGHT"),
+    (["--size", "720x1280"], "did you mean 1280x720"),       # the HEIGHTxWIDTH mistake
     (["--preset", "nope"], "nope"),
 ])
 def test_synth_cli_bad_arguments(tmp_path: Path, capsys, args: list[str], message: str) -> None:

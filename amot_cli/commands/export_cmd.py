@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from amot_cli.detect.model_meta import VISDRONE_TEN
 from amot_cli.errors import AmotError
+from amot_cli.sizes import parse_wh
 
 _IMAGE_EXT = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 _VIDEO_EXT = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm"}
@@ -24,13 +25,13 @@ _UAVDT = {1: ["car"], 3: ["car", "truck", "bus"]}
 
 
 def parse_hw(text: str) -> tuple[int, int]:
-    """'608x1088' -> (608, 1088); both multiples of 32 (the DLA-34 output stride)."""
-    try:
-        h, w = (int(v) for v in text.lower().replace("×", "x").split("x"))
-    except ValueError:
-        raise AmotError(f"--input must look like 608x1088 (HxW), not {text!r}") from None
-    if h <= 0 or w <= 0 or h % 32 or w % 32:
-        raise AmotError(f"--input {text}: height and width must be positive multiples of 32")
+    """``--input WIDTHxHEIGHT`` ('1088x608', amot's one size convention) -> (H, W) = (608, 1088);
+    both multiples of 32 (the DLA-34 output stride); portrait sizes are refused as the
+    HEIGHTxWIDTH mistake."""
+    w, h = parse_wh(text.replace("×", "x"), "--input", multiple_of=32)
+    if h > w:
+        raise AmotError(f"--input {text}: sizes are WIDTHxHEIGHT, so this is {w} wide and {h} high "
+                        f"(portrait); did you mean {h}x{w}?")
     return h, w
 
 
@@ -128,8 +129,8 @@ def _import_export_modules() -> dict[str, Any]:
 @click.option("--classes", default=None,
               help="visdrone | uavdt | comma list of hm channel names "
                    "(default: visdrone for a 10-class checkpoint).")
-@click.option("--input", "input_size", default="608x1088", show_default=True,
-              help="HxW the model is letterboxed to (multiples of 32).")
+@click.option("--input", "input_size", default="1088x608", show_default=True,
+              help="WIDTHxHEIGHT the model is letterboxed to (multiples of 32).")
 @click.option("--int8", "int8", is_flag=True, help="Also write a static int8 (QDQ) model.")
 @click.option("--int8-out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="int8 output path (default: <out stem>.int8.onnx).")

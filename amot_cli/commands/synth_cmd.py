@@ -6,17 +6,17 @@ import time
 import click
 
 from amot_cli.errors import AmotError
+from amot_cli.sizes import parse_wh
 from amot_cli.synth.presets import PRESETS
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """'1280x720' -> (1280, 720) (width x height)."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise AmotError(f"bad size {text!r}: expected WIDTHxHEIGHT such as 1280x720") from None
-    if w < 64 or h < 64 or w % 2 or h % 2:
-        raise AmotError(f"bad size {text!r}: width and height must be even and >= 64")
+    """``--size WIDTHxHEIGHT`` '1280x720' -> (1280, 720), even and >= 64; portrait sizes are
+    refused as the HEIGHTxWIDTH mistake (the scenes are landscape drone views)."""
+    w, h = parse_wh(text, "--size", multiple_of=2, minimum=64)
+    if h > w:
+        raise AmotError(f"--size {text}: sizes are WIDTHxHEIGHT, so this is {w} wide and {h} high "
+                        f"(portrait); did you mean {h}x{w}?")
     return w, h
 
 

@@ -29,38 +29,71 @@ def _tracker_config(config_file: str | None, preset: str, no_amc: bool, no_mtc: 
     return TrackerConfig.from_dict(overrides)
 
 
-def _evaluate(results, sources, echo) -> None:
-    """Print the ``amot eval`` tables for the sequences that have ground truth."""
+def _evaluate(results, sources, written_fmt: str, gates, echo) -> tuple[dict, list[str]]:
+    """Evaluate what was written: each tracked sequence's result file, read back, against its
+    ground truth on the frames that were tracked (the numbers ``amot eval GT <seq>.txt``
+    gives). Prints the tables; returns (summary.json's ``evaluation``, failed gate lines)."""
     import numpy as np
 
     from amot_cli.io.mot_text import read_mot, read_visdrone
     from amot_cli.metrics import evaluate_tables, format_table
+    from amot_cli.metrics.gates import check_gates
 
     by_name = {s.name: s for s in sources}
     groups: dict[str, dict] = {}
+    files: dict[str, dict] = {}
     for res in results:
         src = by_name.get(res.name)
-        if src is None or src.gt_path is None or res.rows is None:
+        if src is None or src.gt_path is None or not res.outputs:
             continue
         gt = (read_visdrone if src.gt_format == "visdrone" else read_mot)(src.gt_path)
         gt = gt.select(np.isin(gt.frames, np.asarray(res.tracked_frames)))
+        pred = (read_visdrone if written_fmt == "visdrone" else read_mot)(res.outputs[0])
         n = src.num_frames or max(res.tracked_frames)
-        groups.setdefault(src.gt_format or "mot", {})[res.name] = (gt, res.rows, n)
+        fmt = src.gt_format or "mot"
+        groups.setdefault(fmt, {})[res.name] = (gt, pred, n)
+        files.setdefault(fmt, {})[res.name] = (str(src.gt_path), res.outputs[0])
     if not groups:
+        if gates:
+            raise AmotError("--min/--max: no ground truth found for these sources")
         echo("--eval: no ground truth found for these sources")
+        return {}, []
+    evaluation: dict = {}
+    failed: list[str] = []
     for fmt, tables in groups.items():
-        echo(format_table(evaluate_tables(tables, fmt=fmt)))
+        report = evaluate_tables(tables, fmt=fmt, sources=files[fmt])
+        echo(f"format: {report.fmt}  classes: {', '.join(report.classes)}")
+        echo(format_table(report))
+        entry = report.to_dict()
+        if gates:
+            entry["gates"] = [g.to_dict(report.overall) for g in gates]
+            failed += check_gates(gates, report.overall, label=fmt if len(groups) > 1 else "")
+        evaluation[fmt] = entry
+    return evaluation, failed
+
+
+def _finish_message(failures: list[tuple[str, str]], attempted: int, partial: int, out: Path) -> str:
+    """The last line of a batch with failures (one line; the failures are listed above it)."""
+    if attempted == 1:
+        src, reason = failures[0]
+        return f"{src}: {reason}" + (f" (the frames before it are tracked in {out})" if partial else "")
+    if len(failures) == attempted:
+        kept = f"; partial results of {partial} in {out}" if partial else ""
+        return f"all {attempted} sources failed{kept}"
+    return f"{len(failures)} of {attempted} sources failed; the other results are in {out}"
 
 
 @click.command("track")
 @click.argument("sources", nargs=-1, required=True)
 @click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/track/exp, or the next free expN).")
-@click.option("--model", type=click.Path(dir_okay=False), default=None,
-              help="Contract ONNX model (default: the bundled amot-synth-s int8 model).")
+@click.option("--model", default=None,
+              help="Contract ONNX model file, or a bundled model name (synth; default: the "
+                   "bundled amot-synth-s int8 model).")
 @click.option("--conf", type=click.FloatRange(0, 1), default=None,
               help="Detection score for the high-confidence stage and new tracks (default 0.4).")
-@click.option("--input-size", default=None, help="Network input HEIGHTxWIDTH (default: the model's).")
+@click.option("--input-size", default=None,
+              help="Network input WIDTHxHEIGHT, e.g. 672x384 (default: the model's).")
 @click.option("--classes", default=None, help="Comma-separated class names to track (default: all).")
 @click.option("--tracker-config", type=click.Path(dir_okay=False), default=None, help="Tracker YAML file.")
 @click.option("--preset", type=click.Choice(["amot", "baseline"]), default="amot", show_default=True)
@@ -77,28 +110,41 @@ def _evaluate(results, sources, echo) -> None:
               help="Result text format of <seq>.txt.")
 @click.option("--save-video/--no-save-video", default=True, show_default=True,
               help="Write the annotated H.264 <seq>.mp4.")
-@click.option("--eval", "do_eval", is_flag=True, help="Evaluate against ground truth when present.")
+@click.option("--eval", "do_eval", is_flag=True,
+              help="Evaluate the written results against ground truth when present (metrics "
+                   "also in summary.json).")
+@click.option("--min", "mins", multiple=True, metavar="METRIC=VALUE",
+              help="With --eval (implied): fail (exit 1) unless the overall METRIC >= VALUE, "
+                   "e.g. --min HOTA=60 --min IDF1=70. Repeatable.")
+@click.option("--max", "maxs", multiple=True, metavar="METRIC=VALUE",
+              help="Like --min, an upper bound, e.g. --max IDs=50.")
 @click.option("--overwrite", is_flag=True, help="Write into an existing output folder.")
 @click.option("--resume", is_flag=True, help="Skip sequences already complete in the output folder.")
 @click.option("--quiet", is_flag=True, help="No progress output (CI).")
 def track(sources, out_dir, model, conf, input_size, classes, tracker_config, preset, no_amc, no_mtc,
-          frame_stride, max_frames, providers, threads, workers, fmt, save_video, do_eval, overwrite, resume,
-          quiet) -> None:
+          frame_stride, max_frames, providers, threads, workers, fmt, save_video, do_eval, mins, maxs,
+          overwrite, resume, quiet) -> None:
     """Track objects in SOURCES: video files, image folders, MOTChallenge or VisDrone sequences,
     or folders / glob patterns of any of these (batch)."""
     from amot_cli.batch import DetectorSpec, ensure_writable, latest_run_dir, next_run_dir, run_batch
-    from amot_cli.detect.onnx_model import parse_hw
+    from amot_cli.detect.onnx_model import parse_input_size
     from amot_cli.io.sources import discover_sources
+    from amot_cli.metrics.gates import enforce, parse_gates
     from amot_cli.pipeline import TrackOptions
+    from amot_cli.sizes import format_wh
 
     echo = (lambda *a, **k: None) if quiet else click.echo
+    gates = parse_gates(mins, maxs)
+    do_eval = do_eval or bool(gates)
     config = _tracker_config(tracker_config, preset, no_amc, no_mtc, conf)
     cores = os.cpu_count() or 1
     spec = DetectorSpec(model=model, providers=providers.split(",") if providers else None,
                         threads=threads or max(1, cores // workers),
-                        input_hw=parse_hw(input_size) if input_size else None,
+                        input_hw=parse_input_size(input_size) if input_size else None,
                         class_names=[c.strip() for c in classes.split(",")] if classes else None)
     detector = spec.build()
+    if input_size:
+        parse_input_size(input_size, detector.meta.input_hw)   # portrait for a landscape model?
     found, failures = discover_sources(list(sources))
     if not found and failures:
         if len(failures) == 1:
@@ -115,19 +161,27 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
         out = next_run_dir(root)
     ensure_writable(out)
     opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames)
-    echo(f"tracking {len(found)} source(s) with {detector.path.name} "
-         f"({detector.input_hw[0]}x{detector.input_hw[1]}) -> {out}")
-    batch = run_batch(found, spec, detector, config, out, opts, workers=workers, resume=resume,
-                      quiet=quiet, echo=echo)
-    if do_eval and batch.results:
-        _evaluate(batch.results, found, click.echo)
     attempted = len(found) + len(failures)
-    failures = failures + batch.failures
+    not_opened = f" ({len(failures)} could not be opened)" if failures else ""
+    echo(f"tracking {attempted} source(s){not_opened} with {detector.path.name} "
+         f"({format_wh(detector.input_hw)}) -> {out}")
+    batch = run_batch(found, spec, detector, config, out, opts, workers=workers, resume=resume,
+                      quiet=quiet, echo=echo, unopened=failures)
+    failed_gates: list[str] = []
+    if do_eval and batch.results:
+        evaluation, failed_gates = _evaluate(batch.results, found, fmt, gates, click.echo)
+        if evaluation and batch.summary is not None:
+            batch.summary.record_evaluation(evaluation)
     if batch.interrupted:
         raise Interrupted(f"interrupted: {len(batch.results)} sequence(s) complete in {out}; "
                           "rerun with --resume to continue")
-    if failures:
-        for src, reason in failures:
-            click.echo(f"amot: failed: {src}: {reason}", err=True)
-        raise AmotError(f"{len(failures)} of {attempted} source(s) failed; the others' results are in {out}")
+    if batch.failures:
+        partial = sum(r.status == "partial" for r in batch.results)
+        if attempted > 1:
+            for src, reason in batch.failures:
+                click.echo(f"amot: failed: {src}: {reason}", err=True)
+        if failed_gates:
+            click.echo("amot: gates: " + "; ".join(failed_gates), err=True)
+        raise AmotError(_finish_message(batch.failures, attempted, partial, out))
+    enforce(gates, failed_gates)
     echo(f"done: {len(batch.results)} sequence(s) tracked, {len(batch.skipped)} skipped -> {out}")

@@ -18,8 +18,12 @@ from amot_cli.detect.model_meta import REQUIRED_OUTPUTS, ModelMeta
 from amot_cli.detect.preprocess import Letterbox, preprocess
 from amot_cli.detections import Detections, ReidFrame
 from amot_cli.errors import AmotError
+from amot_cli.sizes import parse_wh
 
 DEFAULT_MODEL_NAME = "amot-synth-s-int8.onnx"
+#: bundled model short names (``--model NAME``, ``Detector(NAME)``) -> file in a model dir
+BUNDLED_MODELS = {"synth": DEFAULT_MODEL_NAME, "synth-fp32": "amot-synth-s.onnx"}
+DEFAULT_MODEL = "synth"
 
 
 def model_dirs() -> list[Path]:
@@ -32,12 +36,30 @@ def model_dirs() -> list[Path]:
 
 
 def default_model_path(name: str = DEFAULT_MODEL_NAME) -> Path:
-    """The bundled default model (int8); a one-line error if the install lacks it."""
+    """The bundled model file ``name`` (default: the int8 default); a one-line error if the
+    install lacks it."""
     for d in model_dirs():
         if (d / name).is_file():
             return d / name
     raise AmotError(f"bundled model {name} not found (looked in {', '.join(map(str, model_dirs()))}); "
                     "pass --model")
+
+
+def resolve_model(model: str | os.PathLike[str] | None) -> Path:
+    """The one place model names are resolved: None -> the default bundled model, a bundled
+    short name (``BUNDLED_MODELS``: ``synth`` = amot-synth-s int8, ``synth-fp32``) -> its file,
+    anything else -> a path to an ONNX file (which must exist)."""
+    if model is None:
+        model = DEFAULT_MODEL
+    text = os.fspath(model)
+    if text in BUNDLED_MODELS and not Path(text).is_file():
+        return default_model_path(BUNDLED_MODELS[text])
+    path = Path(text).expanduser()
+    if not path.is_file():
+        names = ", ".join(BUNDLED_MODELS)
+        what = "is a folder, not a model file" if path.is_dir() else "model file not found"
+        raise AmotError(f"{path}: {what} (bundled model names: {names})")
+    return path
 
 
 def available_providers() -> list[str]:
@@ -65,31 +87,35 @@ def resolve_providers(names: list[str] | None) -> list[str]:
     return out
 
 
-def parse_hw(text: str) -> tuple[int, int]:
-    """'384x672' -> (384, 672) (height x width), both multiples of 32."""
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise AmotError(f"bad input size {text!r}: expected HEIGHTxWIDTH such as 608x1088") from None
-    if h <= 0 or w <= 0 or h % 32 or w % 32:
-        raise AmotError(f"bad input size {text!r}: height and width must be positive multiples of 32")
+def parse_input_size(text: str, model_hw: tuple[int, int] | None = None) -> tuple[int, int]:
+    """``--input-size WIDTHxHEIGHT`` (amot's one size convention, e.g. 672x384) -> (H, W),
+    both multiples of 32. A portrait size for a landscape model (``model_hw``) is refused as the
+    HEIGHTxWIDTH mistake it almost always is."""
+    w, h = parse_wh(text, "--input-size", multiple_of=32)
+    if model_hw is not None and h > w and model_hw[1] > model_hw[0]:
+        raise AmotError(f"--input-size {text}: sizes are WIDTHxHEIGHT, so this is {w} wide and {h} "
+                        f"high (portrait) for a landscape model ({model_hw[1]}x{model_hw[0]}); "
+                        f"did you mean {h}x{w}?")
     return h, w
 
 
 class OnnxDetector:
-    """A contract model in an onnxruntime session.
+    """A contract model in an onnxruntime session (the public name is ``amot_cli.Detector``).
 
-    input_hw: override of the letterbox size (H, W); class_names: keep only these ``hm`` classes.
+    model: None (the bundled default), a bundled model name (``resolve_model``), or a path
+    to a contract ONNX file. providers: onnxruntime providers ("cpu", "cuda", ... or full
+    names; default CPU). threads: onnxruntime intra-op threads (default: all cores).
+    input_hw: letterbox size (H, W) pixels instead of the model's ``amot.input_size``.
+    min_score, top_k: detection candidates kept by the decoder. class_names: keep only these
+    ``hm`` classes. A missing or unusable model raises ``AmotError`` (one line).
     """
 
-    def __init__(self, model_path: str | os.PathLike[str] | None = None, providers: list[str] | None = None,
+    def __init__(self, model: str | os.PathLike[str] | None = None, providers: list[str] | None = None,
                  threads: int | None = None, input_hw: tuple[int, int] | None = None,
                  min_score: float = 0.1, top_k: int = 200, class_names: list[str] | None = None) -> None:
         import onnxruntime as ort
 
-        path = Path(model_path) if model_path else default_model_path()
-        if not path.is_file():
-            raise AmotError(f"{path}: model file not found")
+        path = resolve_model(model)
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
         if threads:
@@ -126,7 +152,8 @@ class OnnxDetector:
         self._meta_run = ModelMeta(**{**self.meta.__dict__, "input_hw": self.input_hw})
 
     def preprocess(self, image_bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float32], Letterbox]:
-        return preprocess(image_bgr, self._meta_run)
+        """(H, W, 3) BGR uint8 frame -> ((1, 3, h, w) input tensor, letterbox mapping)."""
+        return preprocess(check_frame(image_bgr), self._meta_run)
 
     def run(self, tensor: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
         values = self.session.run(list(REQUIRED_OUTPUTS), {"images": tensor})
@@ -137,6 +164,22 @@ class OnnxDetector:
         return decode_heads(outputs, self.meta, lb, image_hw, self.min_score, self.top_k, self.class_mask)
 
     def detect(self, image_bgr: NDArray[np.uint8]) -> tuple[Detections, ReidFrame]:
-        """One frame (H, W, 3) BGR -> (detections, ReID frame)."""
+        """One frame (H, W, 3) BGR uint8 (as OpenCV reads it) -> (detections in image pixels,
+        the frame's ReID map for ``Tracker.update``)."""
         tensor, lb = self.preprocess(image_bgr)
         return self.decode(self.run(tensor), lb, image_bgr.shape[:2])
+
+
+Detector = OnnxDetector
+
+
+def check_frame(image_bgr: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """A frame as the detector takes it, else a ``ValueError`` naming what is wrong."""
+    if not isinstance(image_bgr, np.ndarray):
+        raise ValueError(f"frame_bgr: expected a NumPy array (H, W, 3) uint8, got {type(image_bgr).__name__}")
+    if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.shape[0] < 1 or image_bgr.shape[1] < 1:
+        raise ValueError(f"frame_bgr: expected shape (H, W, 3) (BGR, as cv2.imread gives), got "
+                         f"{tuple(image_bgr.shape)}")
+    if image_bgr.dtype != np.uint8:
+        raise ValueError(f"frame_bgr: expected dtype uint8 (0-255 pixels), got {image_bgr.dtype}")
+    return image_bgr

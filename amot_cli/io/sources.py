@@ -18,8 +18,10 @@ Damaged inputs (behaviour determined with OpenCV 4.x/5.x + its bundled FFmpeg):
   the last start-of-scan marker and raise :class:`FrameReadError` otherwise. Truncated PNGs make
   ``imdecode`` return ``None``, which is also a :class:`FrameReadError`.
 
-FFmpeg's own log lines are silenced (``OPENCV_FFMPEG_LOGLEVEL=-8`` unless already set) because the
-errors are reported through exceptions instead.
+FFmpeg's and OpenCV's own log lines (``[ WARN:0@...] global cap.cpp ...`` for a file no backend
+can open) are silenced -- ``OPENCV_FFMPEG_LOGLEVEL=-8`` and OpenCV's log level FATAL unless the
+user set ``OPENCV_LOG_LEVEL`` -- because the errors are reported through exceptions instead, as
+one line.
 """
 from __future__ import annotations
 
@@ -40,6 +42,9 @@ from amot_cli.errors import AmotError
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 import cv2  # noqa: E402  (after the log level, which FFmpeg reads when it is first used)
+
+if "OPENCV_LOG_LEVEL" not in os.environ:  # cv2 may already be imported: set it at run time
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_FATAL)
 
 IMAGE_EXTS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
 VIDEO_EXTS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".ts",

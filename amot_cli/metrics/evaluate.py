@@ -48,6 +48,7 @@ class SequenceInput:
     gt_file: Path
     pred_file: Path | None
     num_frames: int | None = None
+    visdrone_layout: bool = False   # gt from a VisDrone root's annotations/ (else MOT rows)
 
 
 @dataclass
@@ -116,23 +117,31 @@ def discover_gt(gt_path: str | Path) -> list[SequenceInput]:
     root = Path(gt_path)
     if root.is_file():
         seq = root.parent.parent if root.parent.name == "gt" else None
-        name = seq.name if seq is not None else root.stem
-        return [SequenceInput(name, root, None, _seqinfo_length(seq) if seq else None)]
+        name = seq.name if seq is not None else _file_sequence_name(root)
+        return [SequenceInput(name, root, None, _seqinfo_length(seq) if seq else None,
+                              root.parent.name == "annotations")]
     if not root.is_dir():
         raise AmotError(f"{root}: no such file or folder")
     if (root / "gt" / "gt.txt").is_file():
         return [SequenceInput(root.name, root / "gt" / "gt.txt", None, _seqinfo_length(root))]
     if is_visdrone_root(root):
-        return [SequenceInput(f.stem, f, None, _image_count(root / "sequences" / f.stem))
+        return [SequenceInput(f.stem, f, None, _image_count(root / "sequences" / f.stem), True)
                 for f in sorted((root / "annotations").glob("*.txt"))]
     seqs = [SequenceInput(d.name, d / "gt" / "gt.txt", None, _seqinfo_length(d))
             for d in sorted(root.iterdir()) if (d / "gt" / "gt.txt").is_file()]
     if not seqs:
-        seqs = [SequenceInput(f.stem, f, None) for f in sorted(root.glob("*.txt"))]
+        seqs = [SequenceInput(_file_sequence_name(f), f, None) for f in sorted(root.glob("*.txt"))]
     if not seqs:
         raise AmotError(f"{root}: no ground truth found (expected gt.txt, <seq>/gt/gt.txt, "
                         "annotations/<seq>.txt or <seq>.txt files)")
     return seqs
+
+
+def _file_sequence_name(path: Path) -> str:
+    """A ground-truth file's sequence name: ``clip.gt.txt`` (ground truth beside a clip, as
+    ``amot track`` finds it) -> ``clip``, ``seq.txt`` -> ``seq``."""
+    stem = path.stem
+    return stem[:-3] if stem.endswith(".gt") and len(stem) > 3 else stem
 
 
 def attach_predictions(seqs: list[SequenceInput], pred_path: str | Path) -> list[str]:
@@ -231,7 +240,9 @@ def evaluate(gt_path: str | Path, pred_path: str | Path, fmt: str | None = None)
     tables: dict[str, tuple[MotTable, MotTable, int | None]] = {}
     sources: dict[str, tuple[str, str]] = {}
     for seq in seqs:
-        gt = reader(seq.gt_file)
+        # the file layout decides how gt is read, the format only which rules apply: the
+        # MOTChallenge-layout gt that ``amot synth`` writes evaluates under VisDrone rules too
+        gt = (read_visdrone if seq.visdrone_layout else read_mot)(seq.gt_file)
         pred = reader(seq.pred_file) if seq.pred_file is not None else MotTable.empty()
         tables[seq.name] = (gt, pred, seq.num_frames)
         sources[seq.name] = (str(seq.gt_file), str(seq.pred_file or "(no predictions)"))
