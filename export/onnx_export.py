@@ -107,20 +107,23 @@ def check_meta(meta: ModelMeta, shapes: Mapping[str, Sequence[int]],
         raise AmotError("model does not match its metadata: " + "; ".join(problems))
 
 
-def _run_torch(wrapper: nn.Module, x: Tensor) -> dict[str, np.ndarray]:
+def _run_torch(wrapper: nn.Module, x: Tensor,
+               names: Sequence[str] = REQUIRED_OUTPUTS) -> dict[str, np.ndarray]:
     with torch.no_grad():
         outs = wrapper(x)
-    return {k: v.detach().cpu().numpy() for k, v in zip(REQUIRED_OUTPUTS, outs)}
+    return {k: v.detach().cpu().numpy() for k, v in zip(names, outs)}
 
 
-def verify_onnx(path: str | Path, wrapper: nn.Module, x: Tensor) -> dict[str, float]:
-    """Max |onnxruntime - torch| per head for input ``x`` [1, 3, H, W]."""
+def verify_onnx(path: str | Path, wrapper: nn.Module, x: Tensor,
+                names: Sequence[str] = REQUIRED_OUTPUTS) -> dict[str, float]:
+    """Max |onnxruntime - torch| per output for input ``x`` [1, 3, H, W]; ``wrapper``
+    returns the outputs in the order of ``names``."""
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     got = dict(zip([o.name for o in sess.get_outputs()],
                    sess.run(None, {INPUT_NAME: x.numpy()})))
-    want = _run_torch(wrapper, x)
+    want = _run_torch(wrapper, x, names)
     return {k: float(np.abs(got[k].astype(np.float64) - want[k]).max()) for k in want}
 
 
@@ -145,6 +148,43 @@ def save_atomic(model: onnx.ModelProto, out_path: str | Path) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return out
+
+
+def trace_to_onnx(wrapper: nn.Module, x: Tensor, out_path: str | Path, output_names: Sequence[str],
+                  props: Mapping[str, str], opset: int = 19,
+                  dynamic_outputs: Mapping[str, Mapping[int, str]] | None = None
+                  ) -> tuple[Path, float, dict[str, int]]:
+    """Trace ``wrapper`` on ``x`` [1, 3, H, W] to ``out_path`` with input ``images`` (H, W
+    dynamic), outputs ``output_names`` and ``props`` as ``metadata_props``; checked, written
+    atomically. ``dynamic_outputs``: output name -> {axis: name}; by default axes 2 and 3 of
+    every output are dynamic (NCHW maps). Returns (path, seconds, op counts)."""
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    raw = out.with_name(f".{out.name}.{os.getpid()}.raw")
+    dyn: dict[str, Mapping[int, str]] = {INPUT_NAME: {2: "height", 3: "width"}}
+    if dynamic_outputs is None:
+        dyn.update({k: {2: "out_height", 3: "out_width"} for k in output_names})
+    else:
+        dyn.update(dynamic_outputs)
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # legacy-exporter deprecation + tracer chatter
+            torch.onnx.export(wrapper, (x,), str(raw), dynamo=False, opset_version=opset,
+                              input_names=[INPUT_NAME], output_names=list(output_names),
+                              dynamic_axes=dyn, do_constant_folding=True,
+                              external_data=False)
+        proto = onnx.load_model(str(raw))
+    finally:
+        raw.unlink(missing_ok=True)
+    proto.producer_name = "amot export"
+    set_metadata(proto, props)
+    onnx.checker.check_model(proto)
+    save_atomic(proto, out)
+    ops: dict[str, int] = {}
+    for node in proto.graph.node:
+        ops[node.op_type] = ops.get(node.op_type, 0) + 1
+    return out, time.perf_counter() - t0, ops
 
 
 def export_onnx(model: nn.Module, out_path: str | Path, meta: ModelMeta, opset: int = 19,
@@ -179,31 +219,7 @@ def export_onnx(model: nn.Module, out_path: str | Path, meta: ModelMeta, opset: 
     ref = _run_torch(wrapper, x)
     check_meta(meta, {k: v.shape for k, v in ref.items()}, (hw[0], hw[1]))
 
-    out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    raw = out.with_name(f".{out.name}.{os.getpid()}.raw")
-    dyn = {INPUT_NAME: {2: "height", 3: "width"}}
-    dyn.update({k: {2: "out_height", 3: "out_width"} for k in REQUIRED_OUTPUTS})
-    t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # legacy-exporter deprecation + tracer chatter
-            torch.onnx.export(wrapper, (x,), str(raw), dynamo=False, opset_version=opset,
-                              input_names=[INPUT_NAME], output_names=list(REQUIRED_OUTPUTS),
-                              dynamic_axes=dyn, do_constant_folding=True,
-                              external_data=False)
-        proto = onnx.load_model(str(raw))
-    finally:
-        raw.unlink(missing_ok=True)
-    proto.producer_name = "amot export"
-    set_metadata(proto, meta.to_props())
-    onnx.checker.check_model(proto)
-    save_atomic(proto, out)
-    seconds = time.perf_counter() - t0
-
-    ops: dict[str, int] = {}
-    for node in proto.graph.node:
-        ops[node.op_type] = ops.get(node.op_type, 0) + 1
+    out, seconds, ops = trace_to_onnx(wrapper, x, out_path, REQUIRED_OUTPUTS, meta.to_props(), opset)
     diffs = verify_onnx(out, wrapper, x) if verify else {}
     return ExportReport(path=out, opset=opset, sample_hw=(hw[0], hw[1]),
                         output_shapes={k: tuple(v.shape) for k, v in ref.items()},
