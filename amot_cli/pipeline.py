@@ -162,11 +162,19 @@ def _rows(frames: list[np.ndarray], ids: list[np.ndarray], boxes: list[np.ndarra
                     np.concatenate(classes).astype(np.int32), np.full(n, -1, np.float32))
 
 
+def effective_config(config: TrackerConfig, detector: OnnxDetector) -> TrackerConfig:
+    """The tracker config ``detector`` supports: :meth:`TrackerConfig.motion_only` when its
+    model has no ``id`` map (AMC, MTC and the appearance term need one), else ``config``."""
+    return config if detector.has_appearance or not config.appearance else config.motion_only()
+
+
 def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerConfig, out_dir: Path,
                    opts: TrackOptions, progress: Callable[[int, float], None] | None = None) -> SequenceResult:
     """Track ``source`` into ``out_dir``/<name>.txt (+ .mp4). KeyboardInterrupt propagates after
-    removing partial outputs."""
+    removing partial outputs. A model without an ``id`` map tracks motion-only
+    (:func:`effective_config`)."""
     res = SequenceResult(source.name, str(source.path), source.kind)
+    config = effective_config(config, detector)
     tracker = Tracker(config, frame_rate=source.fps / opts.frame_stride)
     stop = threading.Event()
     reader = _Reader(source, opts, stop, detector.preprocess)

@@ -48,6 +48,9 @@ def model_info(model: str | None) -> dict[str, Any]:
             model = str(default_model_path())
         except AmotError as exc:
             raise AmotError(str(exc).replace("pass --model", "pass a MODEL path")) from None
+    from amot_cli.detect.head_params import params_to_props
+    from amot_cli.detect.model_meta import DROPPED
+
     det = OnnxDetector(model, threads=1)
     meta = det.meta
     facts = _graph_facts(det.path)
@@ -56,9 +59,15 @@ def model_info(model: str | None) -> dict[str, Any]:
         "size_bytes": det.path.stat().st_size,
         "metadata": {
             "contract": meta.contract,
+            "head": meta.head,
+            "head_keys": params_to_props(meta.head_params, meta.head) if meta.head_params else {},
             "input_size": list(meta.input_hw),
             "stride": meta.stride,
-            "classes": [{"name": n, "visdrone_id": c} for n, c in zip(meta.classes, meta.category_ids)],
+            "id_stride": meta.appearance_stride if det.has_appearance else None,
+            "appearance": det.has_appearance,
+            "class_map": meta.class_map,
+            "classes": [{"name": n, "visdrone_id": None if c == DROPPED else c}
+                        for n, c in zip(meta.classes, meta.category_ids)],
             "hm_sigmoid": meta.hm_sigmoid,
             "wh_format": meta.wh_format,
             "channel_order": meta.channel_order,
@@ -98,16 +107,29 @@ def _fmt_shape(shape: list[int | str]) -> str:
 def format_info(info: dict[str, Any]) -> str:
     """The human-readable text of :func:`model_info`'s dict."""
     m = info["metadata"]
+    mapped = [c for c in m["classes"] if c["visdrone_id"] is not None]
+    dropped = len(m["classes"]) - len(mapped)
     rows: list[tuple[str, str]] = [
         ("model", info["path"]),
         ("size", _fmt_bytes(info["size_bytes"])),
         ("contract", str(m["contract"])),
+        ("head", m["head"]),
         ("input size", f"{m['input_size'][0]}x{m['input_size'][1]} (HxW)"),
-        ("stride", str(m["stride"])),
-        ("classes", ", ".join(f"{c['name']} ({c['visdrone_id']})" for c in m["classes"])
-         + "   [VisDrone category ids]"),
-        ("hm_sigmoid", "true" if m["hm_sigmoid"] else "false"),
-        ("wh_format", m["wh_format"]),
+    ]
+    if m["head"] == "centernet" or m["stride"]:
+        rows.append(("stride", str(m["stride"])))
+    rows += [(k, v) for k, v in m["head_keys"].items()]
+    rows += [
+        ("classes", ", ".join(f"{c['name']} ({c['visdrone_id']})" for c in mapped)
+         + "   [VisDrone category ids]" + (f"; {dropped} unmapped classes dropped" if dropped else "")),
+    ]
+    if m["class_map"] is not None:
+        rows.append(("class map", json.dumps(m["class_map"])))
+    if m["head"] == "centernet":
+        rows += [("hm_sigmoid", "true" if m["hm_sigmoid"] else "false"), ("wh_format", m["wh_format"])]
+    rows += [
+        ("appearance map", f"id at stride {m['id_stride']}" if m["appearance"]
+         else "none (tracking runs motion-only: no AMC, MTC or appearance cost)"),
         ("channel order", m["channel_order"]),
         ("normalisation", f"images = (pixels * {m['input_scale']:.6g} - {m['input_mean']}) / {m['input_std']}"),
         ("pad value", f"{m['pad_value']:g}"),

@@ -61,7 +61,10 @@ def _evaluate(results, sources, echo) -> None:
 @click.option("--conf", type=click.FloatRange(0, 1), default=None,
               help="Detection score for the high-confidence stage and new tracks (default 0.4).")
 @click.option("--input-size", default=None, help="Network input HEIGHTxWIDTH (default: the model's).")
-@click.option("--classes", default=None, help="Comma-separated class names to track (default: all).")
+@click.option("--classes", default=None,
+              help="Comma-separated classes to track: VisDrone names as the outputs report them "
+                   "(pedestrian, car, van, truck, bus, motor, ...) or the model's own class names "
+                   "(amot info lists both; default: every class that maps to a VisDrone id).")
 @click.option("--tracker-config", type=click.Path(dir_okay=False), default=None, help="Tracker YAML file.")
 @click.option("--preset", type=click.Choice(["amot", "baseline"]), default="amot", show_default=True)
 @click.option("--no-amc", is_flag=True, help="Disable the appearance-motion consistency matrix.")
@@ -89,7 +92,7 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     from amot_cli.batch import DetectorSpec, ensure_writable, latest_run_dir, next_run_dir, run_batch
     from amot_cli.detect.onnx_model import parse_hw
     from amot_cli.io.sources import discover_sources
-    from amot_cli.pipeline import TrackOptions
+    from amot_cli.pipeline import TrackOptions, effective_config
 
     echo = (lambda *a, **k: None) if quiet else click.echo
     config = _tracker_config(tracker_config, preset, no_amc, no_mtc, conf)
@@ -99,6 +102,12 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
                         input_hw=parse_hw(input_size) if input_size else None,
                         class_names=[c.strip() for c in classes.split(",")] if classes else None)
     detector = spec.build()
+    motion_only = effective_config(config, detector)
+    if motion_only is not config:
+        click.echo(f"amot: note: {detector.path.name} carries no appearance map (no 'id' output): "
+                   "tracking motion-only (IoU association; AMC, MTC and the appearance cost off)",
+                   err=True)
+        config = motion_only
     found, failures = discover_sources(list(sources))
     if not found and failures:
         if len(failures) == 1:

@@ -1,8 +1,9 @@
 """Run a contract ONNX model (SPEC "The ONNX model contract") with onnxruntime.
 
-:class:`OnnxDetector` reads everything it needs from the model file's metadata, checks the
-outputs, and exposes the three stages separately (pre-process, network, decode) so a
-pipeline can time each.
+:class:`OnnxDetector` reads everything it needs from the model file's metadata, picks the
+head family's decoder (``amot.head``, :mod:`amot_cli.detect.heads`), asks the session only for
+the outputs that family reads (+ ``id`` when the graph has one), and exposes the three stages
+separately (pre-process, network, decode) so a pipeline can time each.
 """
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from amot_cli.detect.decode import decode_heads
-from amot_cli.detect.model_meta import REQUIRED_OUTPUTS, ModelMeta
+from amot_cli.detect.heads import family
+from amot_cli.detect.model_meta import DROPPED, VISDRONE_NAME, ModelMeta
 from amot_cli.detect.preprocess import Letterbox, preprocess
 from amot_cli.detections import Detections, ReidFrame
 from amot_cli.errors import AmotError
@@ -76,10 +77,34 @@ def parse_hw(text: str) -> tuple[int, int]:
     return h, w
 
 
+def class_mask_for(meta: ModelMeta, names: list[str]) -> NDArray[np.bool_]:
+    """(C,) bool of the model classes selected by ``names``: each name is a VisDrone category
+    name as the outputs report it (``pedestrian``, ``car``, ...: every model class mapped to
+    it) or one of the model's own class names (``amot.classes``). AmotError on any other."""
+    cats = meta.category_ids
+    mask = np.zeros(len(meta.classes), bool)
+    unknown = []
+    for name in names:
+        hit = [i for i, (c, cid) in enumerate(zip(meta.classes, cats))
+               if c == name or (cid != DROPPED and VISDRONE_NAME.get(cid) == name)]
+        if not hit:
+            unknown.append(name)
+        mask[hit] = True
+    if unknown:
+        visdrone = list(dict.fromkeys(VISDRONE_NAME[c] for c in cats if c != DROPPED))
+        extra = [c for c in meta.classes if c not in visdrone]
+        more = f"; model names: {', '.join(extra[:12])}{', ...' if len(extra) > 12 else ''}" if extra else ""
+        raise AmotError(f"class(es) {', '.join(unknown)} not in the model's classes "
+                        f"({', '.join(visdrone)}{more})")
+    return mask
+
+
 class OnnxDetector:
     """A contract model in an onnxruntime session.
 
-    input_hw: override of the letterbox size (H, W); class_names: keep only these ``hm`` classes.
+    input_hw: override of the letterbox size (H, W); class_names: keep only these classes
+    (VisDrone names or the model's own, see :func:`class_mask_for`). ``has_appearance``: the
+    graph has an ``id`` map (else embeddings are (N, 0) and the ReID frame is None).
     """
 
     def __init__(self, model_path: str | os.PathLike[str] | None = None, providers: list[str] | None = None,
@@ -104,10 +129,17 @@ class OnnxDetector:
             raise AmotError(f"{path}: not a usable ONNX model ({first[:200]})") from None
         self.path = path
         self.meta = ModelMeta.from_props(dict(self.session.get_modelmeta().custom_metadata_map), str(path))
-        outputs = {o.name for o in self.session.get_outputs()}
-        missing = [n for n in REQUIRED_OUTPUTS if n not in outputs]
-        if missing:
-            raise AmotError(f"{path}: model lacks the contract output(s) {', '.join(missing)}")
+        self.head = family(self.meta)
+        graph_outputs = [o.name for o in self.session.get_outputs()]
+        try:
+            needed = self.head.needed_outputs(self.meta, graph_outputs)
+        except AmotError as exc:
+            raise AmotError(f"{path}: {exc}") from None
+        self.has_appearance = "id" in graph_outputs
+        if self.has_appearance and self.meta.appearance_stride is None:
+            raise AmotError(f"{path}: the model has an 'id' output but neither amot.id_stride "
+                            "nor amot.stride")
+        self.output_names = list(needed) + (["id"] if self.has_appearance else [])
         inputs = self.session.get_inputs()
         if len(inputs) != 1 or inputs[0].name != "images":
             raise AmotError(f"{path}: the model must have one input named 'images'")
@@ -116,27 +148,22 @@ class OnnxDetector:
         if input_hw and all(isinstance(d, int) for d in fixed) and tuple(fixed) != tuple(input_hw):
             raise AmotError(f"{path}: the model has a fixed input size {fixed[0]}x{fixed[1]}")
         self.min_score, self.top_k = min_score, top_k
-        self.class_mask = None
-        if class_names:
-            unknown = [c for c in class_names if c not in self.meta.classes]
-            if unknown:
-                raise AmotError(f"class(es) {', '.join(unknown)} not in the model's classes "
-                                f"({', '.join(self.meta.classes)})")
-            self.class_mask = np.array([c in class_names for c in self.meta.classes])
+        self.class_mask = class_mask_for(self.meta, class_names) if class_names else None
         self._meta_run = ModelMeta(**{**self.meta.__dict__, "input_hw": self.input_hw})
 
     def preprocess(self, image_bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float32], Letterbox]:
         return preprocess(image_bgr, self._meta_run)
 
     def run(self, tensor: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
-        values = self.session.run(list(REQUIRED_OUTPUTS), {"images": tensor})
-        return dict(zip(REQUIRED_OUTPUTS, values))
+        values = self.session.run(self.output_names, {"images": tensor})
+        return dict(zip(self.output_names, values))
 
     def decode(self, outputs: dict[str, NDArray[np.float32]], lb: Letterbox,
-               image_hw: tuple[int, int]) -> tuple[Detections, ReidFrame]:
-        return decode_heads(outputs, self.meta, lb, image_hw, self.min_score, self.top_k, self.class_mask)
+               image_hw: tuple[int, int]) -> tuple[Detections, ReidFrame | None]:
+        return self.head.decode(outputs, self._meta_run, lb, image_hw, self.min_score, self.top_k,
+                                self.class_mask)
 
-    def detect(self, image_bgr: NDArray[np.uint8]) -> tuple[Detections, ReidFrame]:
+    def detect(self, image_bgr: NDArray[np.uint8]) -> tuple[Detections, ReidFrame | None]:
         """One frame (H, W, 3) BGR -> (detections, ReID frame)."""
         tensor, lb = self.preprocess(image_bgr)
         return self.decode(self.run(tensor), lb, image_bgr.shape[:2])

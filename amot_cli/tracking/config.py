@@ -46,6 +46,8 @@ class TrackerConfig:
     ``mtc_overlap_iou`` (IoU with any current detection at or above it vetoes the
     continuation), ``mtc_min_history`` entries in a FIFO state buffer of ``mtc_buffer_size``
     frames whose last ``mtc_consecutive`` are consecutive frames.
+    ``appearance`` False (a detector without an ``id`` map, :meth:`motion_only`): stage 1 is
+    1 - IoU like stages 2/3 (motion gate as configured); needs ``amc`` and ``mtc`` off.
     """
 
     high_thresh: float = 0.4
@@ -70,6 +72,7 @@ class TrackerConfig:
     mtc_min_history: int = 10
     mtc_consecutive: int = 3
     mtc_buffer_size: int = 20
+    appearance: bool = True
 
     def __post_init__(self) -> None:
         self.validate()
@@ -94,6 +97,11 @@ class TrackerConfig:
         if name not in presets:
             raise AmotError(f"unknown tracker preset {name!r} (choose from {', '.join(presets)})")
         return cls.from_dict({**presets[name], **overrides})
+
+    def motion_only(self) -> "TrackerConfig":
+        """This config without anything that needs an appearance map: the appearance term,
+        AMC and MTC off (for models without an ``id`` output)."""
+        return dataclasses.replace(self, appearance=False, amc=False, mtc=False)
 
     # --------------------------------------------------------------- (de)serialise
     def to_dict(self) -> dict[str, Any]:
@@ -164,6 +172,9 @@ class TrackerConfig:
         for key in ("track_buffer", "mtc_min_history", "mtc_consecutive", "mtc_buffer_size"):
             if getattr(self, key) < 1:
                 raise AmotError(f"tracker config {key}={getattr(self, key)} must be >= 1")
+        if not self.appearance and (self.amc or self.mtc):
+            raise AmotError("tracker config appearance=false needs amc=false and mtc=false "
+                            "(both use the appearance map)")
         if self.mtc_buffer_size < max(self.mtc_min_history, self.mtc_consecutive):
             raise AmotError("tracker config mtc_buffer_size must be >= mtc_min_history "
                             "and mtc_consecutive")

@@ -133,7 +133,9 @@ class Tracker:
         cfg = self.config
         c_app = costs.appearance_cost(f.t_smooth[r], f.dets.embeddings[c])
         c_amc = self._amc(f, r, c)
-        if c_amc is None:          # AMC off / no map: the baseline's C_App
+        if not cfg.appearance:     # no appearance map (TrackerConfig.motion_only): 1 - IoU
+            cost = self._iou_cost(f, r, c)
+        elif c_amc is None:        # AMC off / no map: the baseline's C_App
             cost = c_app
         else:
             cost = costs.unified_cost(self._iou_cost(f, r, c), c_app, c_amc, cfg.cost_form)
@@ -184,8 +186,8 @@ class Tracker:
         with self._clock("bookkeeping"):
             t_otrk = np.array([t.last_center_px if s == TrackState.Tracked else m[:2]
                                for t, s, m in zip(tracks, state, means)]).reshape(-1, 2)
-            queries = np.array([t.query_emb for t in tracks], np.float32).reshape(-1, dim)
-            smooth = np.array([t.smooth_emb for t in tracks], np.float32).reshape(-1, dim)
+            queries = np.array([t.query_emb for t in tracks], np.float32).reshape(len(tracks), dim)
+            smooth = np.array([t.smooth_emb for t in tracks], np.float32).reshape(len(tracks), dim)
             b = dets.boxes_xyxy.astype(np.float64)
             d_centers = np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)
         with self._clock("responses"):

@@ -1,8 +1,10 @@
-"""Decode JDE head maps into detections and the dense ReID frame (NumPy, FairMOT rules).
+"""``amot.head = centernet`` (contract 1): JDE head maps -> detections + dense ReID frame.
 
-sigmoid (if the model did not) -> 3x3 max-pool NMS -> top-K over classes and cells ->
-centre = cell + reg, box = centre -/+ wh/2 (or ltrb) -> x stride -> undo the letterbox.
-Each detection's embedding is the L2-normalised ReID map at its centre cell.
+FairMOT rules: sigmoid (if the model did not) -> 3x3 max-pool NMS -> top-K over classes and
+cells -> centre = cell + reg, box = centre -/+ wh/2 (or ltrb) -> x stride -> undo the
+letterbox. Each detection's embedding is the L2-normalised ReID map at its centre cell.
+Outputs ``hm`` [1, C, h, w], ``wh`` [1, 2|4, h, w], ``reg`` [1, 2, h, w], ``id`` [1, D, h, w]
+(``id`` is optional from contract 2 on: without it embeddings are (N, 0) and no frame).
 """
 from __future__ import annotations
 
@@ -10,9 +12,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from amot_cli.detect.heads.common import class_keep, normalise_columns
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.detect.preprocess import Letterbox
 from amot_cli.detections import Detections, ReidFrame
+from amot_cli.errors import AmotError
+
+OUTPUTS = ("hm", "wh", "reg")
 
 _KERNEL = np.ones((3, 3), np.uint8)
 
@@ -23,27 +29,28 @@ def peak_nms(heat_chw: NDArray[np.float32]) -> NDArray[np.float32]:
     return np.where(pooled == heat_chw, heat_chw, 0.0).astype(np.float32, copy=False)
 
 
-def normalise_columns(reid_dn: NDArray[np.float32]) -> NDArray[np.float32]:
-    """(D, N) -> (D, N) with unit-L2 columns (zero columns stay zero), in place on float32."""
-    norms = np.sqrt(np.einsum("dn,dn->n", reid_dn, reid_dn))
-    np.maximum(norms, 1e-12, out=norms)
-    reid_dn /= norms
-    return reid_dn
+def needed_outputs(meta: ModelMeta, graph_outputs: list[str]) -> tuple[str, ...]:
+    """The outputs this family reads (``id`` aside); AmotError naming any the graph lacks."""
+    missing = [n for n in OUTPUTS + (("id",) if meta.contract < 2 else ()) if n not in graph_outputs]
+    if missing:
+        raise AmotError(f"model lacks the contract output(s) {', '.join(missing)}")
+    return OUTPUTS
 
 
-def decode_heads(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterbox,
-                 image_hw: tuple[int, int], min_score: float = 0.1, top_k: int = 200,
-                 class_mask: NDArray[np.bool_] | None = None) -> tuple[Detections, ReidFrame]:
+def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterbox,
+           image_hw: tuple[int, int], min_score: float = 0.1, top_k: int = 200,
+           class_mask: NDArray[np.bool_] | None = None) -> tuple[Detections, ReidFrame | None]:
     """Model outputs (NCHW, batch 1) -> (detections in image px, ReID frame for AMC).
 
     image_hw: (H, W) of the original frame, for clipping. class_mask: (C,) bool of hm channels
-    to keep (None = all).
+    to keep (None = all); classes that map to no VisDrone id (contract 2) are never kept.
     """
     hm = outputs["hm"][0]
     if not meta.hm_sigmoid:
         hm = 1.0 / (1.0 + np.exp(-hm))
-    if class_mask is not None:
-        hm = hm * class_mask[:, None, None]
+    keep = class_keep(meta, class_mask)
+    if keep is not None:
+        hm = hm * keep[:, None, None]
     c, h, w = hm.shape
     peaks = peak_nms(np.ascontiguousarray(hm, dtype=np.float32)).reshape(-1)
     cand = np.flatnonzero(peaks > min_score)
@@ -67,9 +74,12 @@ def decode_heads(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: L
     np.clip(boxes[:, 0::2], 0, iw, out=boxes[:, 0::2])
     np.clip(boxes[:, 1::2], 0, ih, out=boxes[:, 1::2])
     valid = (boxes[:, 2] - boxes[:, 0] > 0.5) & (boxes[:, 3] - boxes[:, 1] > 0.5)
+    cats = np.asarray(meta.category_ids, np.int32)[channel]
+    if "id" not in outputs:
+        return Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32),
+                          cats[valid], np.zeros((int(valid.sum()), 0), np.float32)), None
     reid = normalise_columns(np.array(outputs["id"][0].reshape(outputs["id"].shape[1], -1),
                                       dtype=np.float32))
-    cats = np.asarray(meta.category_ids, np.int32)[channel]
     dets = Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32), cats[valid],
                       np.ascontiguousarray(reid[:, cell[valid]].T))
     frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y)
