@@ -12,6 +12,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import expit
 
 from amot_cli.detect.model_meta import DROPPED, ModelMeta
 from amot_cli.detect.preprocess import Letterbox
@@ -31,8 +32,8 @@ def normalise_columns(reid_dn: NDArray[np.float32]) -> NDArray[np.float32]:
 
 
 def sigmoid(x: NDArray[np.floating]) -> NDArray[np.float32]:
-    """Elementwise logistic function, float32, same shape."""
-    return (1.0 / (1.0 + np.exp(-np.asarray(x, np.float32)))).astype(np.float32, copy=False)
+    """Elementwise logistic function (SciPy's overflow-free ``expit``), float32, same shape."""
+    return expit(np.asarray(x, np.float32)).astype(np.float32, copy=False)
 
 
 def class_keep(meta: ModelMeta, class_mask: NDArray[np.bool_] | None) -> NDArray[np.bool_] | None:
