@@ -86,7 +86,7 @@ class Summary:
                 self.sequences = {}
         self.head = {
             "amot_version": __version__, "created": dt.datetime.now().isoformat(timespec="seconds"),
-            "model": {"path": str(detector.path), "source": detector.meta.source,
+            "model": {"path": str(detector.path), "source": detector.meta.source, "head": detector.meta.head,
                       "input_hw": list(detector.input_hw), "classes": list(detector.meta.classes),
                       "providers": detector.session.get_providers(), "threads": spec.threads},
             "tracker_config": config.to_dict(),

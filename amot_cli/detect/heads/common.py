@@ -100,14 +100,16 @@ def class_aware_nms(boxes_xyxy: NDArray[np.floating], scores: NDArray[np.float32
     box of the same class exceeds ``iou``. OpenCV's ``cv2.dnn.NMSBoxesBatched`` (boxes as
     x, y, w, h in float64: exact IoU on fractional pixels; stable score sort).
 
-    boxes_xyxy: (K, 4); scores: (K,); class_ids: (K,). Returns kept rows, scores descending.
+    boxes_xyxy: (K, 4); scores: (K,) > 0; class_ids: (K,). Returns kept rows, scores
+    descending. (OpenCV's ``top_k`` argument caps the candidates *before* NMS, so the cap after
+    NMS is a slice of the result.) Cost O(K x kept): about 10 ms for 1000 disjoint boxes.
     """
     if len(scores) == 0:
         return np.zeros(0, np.intp)
     b = np.asarray(boxes_xyxy, np.float64)
     xywh = np.concatenate([b[:, :2], b[:, 2:] - b[:, :2]], axis=1)
     kept = cv2.dnn.NMSBoxesBatched(xywh, np.asarray(scores, np.float32),
-                                   np.asarray(class_ids, np.int32), -1.0, float(iou))
+                                   np.asarray(class_ids, np.int32), 0.0, float(iou))
     return np.asarray(kept, np.intp).reshape(-1)
 
 
