@@ -160,3 +160,17 @@ def test_motion_only_config_switch() -> None:
     assert TrackerConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(AmotError, match="appearance=false needs amc=false and mtc=false"):
         TrackerConfig.from_dict({"appearance": False})
+
+
+def test_contract2_centernet_drops_unmapped_classes_and_may_lack_id() -> None:
+    from amot_cli.detect.heads import centernet
+    from amot_cli.detect.preprocess import Letterbox
+
+    meta = ModelMeta(input_hw=(32, 64), classes=("dog", "car"), contract=2, reid_dim=0)
+    hm = np.zeros((1, 2, 8, 16), np.float32)
+    hm[0, 0, 2, 2], hm[0, 1, 5, 10] = 0.95, 0.9          # dog (no VisDrone id), car
+    out = {"hm": hm, "wh": np.ones((1, 2, 8, 16), np.float32), "reg": np.zeros((1, 2, 8, 16), np.float32)}
+    dets, frame = centernet.decode(out, meta, Letterbox(1.0, 0.0, 0.0), (32, 64))
+    # car: centre (10, 5) cells, half size 0.5 cell -> (9.5, 4.5, 10.5, 5.5) x 4 px
+    np.testing.assert_allclose(dets.boxes_xyxy, [[38, 18, 42, 22]], atol=1e-5)
+    assert dets.classes.tolist() == [4] and dets.embeddings.shape == (1, 0) and frame is None
