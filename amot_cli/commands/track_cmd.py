@@ -94,7 +94,10 @@ def _finish_message(failures: list[tuple[str, str]], attempted: int, partial: in
               help="Detection score for the high-confidence stage and new tracks (default 0.4).")
 @click.option("--input-size", default=None,
               help="Network input WIDTHxHEIGHT, e.g. 672x384 (default: the model's).")
-@click.option("--classes", default=None, help="Comma-separated class names to track (default: all).")
+@click.option("--classes", default=None,
+              help="Comma-separated classes to track: VisDrone names as the outputs report them "
+                   "(pedestrian, car, van, truck, bus, motor, ...) or the model's own class names "
+                   "(amot info lists both; default: every class that maps to a VisDrone id).")
 @click.option("--tracker-config", type=click.Path(dir_okay=False), default=None, help="Tracker YAML file.")
 @click.option("--preset", type=click.Choice(["amot", "baseline"]), default="amot", show_default=True)
 @click.option("--no-amc", is_flag=True, help="Disable the appearance-motion consistency matrix.")
@@ -130,7 +133,7 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     from amot_cli.detect.onnx_model import parse_input_size
     from amot_cli.io.sources import discover_sources
     from amot_cli.metrics.gates import enforce, parse_gates
-    from amot_cli.pipeline import TrackOptions
+    from amot_cli.pipeline import TrackOptions, effective_config
     from amot_cli.sizes import format_wh
 
     echo = (lambda *a, **k: None) if quiet else click.echo
@@ -145,6 +148,12 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     detector = spec.build()
     if input_size:
         parse_input_size(input_size, detector.meta.input_hw)   # portrait for a landscape model?
+    motion_only = effective_config(config, detector)
+    if motion_only is not config:
+        click.echo(f"amot: note: {detector.path.name} carries no appearance map (no 'id' output): "
+                   "tracking motion-only (IoU association; AMC, MTC and the appearance cost off)",
+                   err=True)
+        config = motion_only
     found, failures = discover_sources(list(sources))
     if not found and failures:
         if len(failures) == 1:
