@@ -10,3 +10,7 @@ class AmotError(Exception):
 
 class InputFormatError(AmotError, ValueError):
     """A malformed input file; the message names the file and, where known, the line."""
+
+
+class ConfigError(AmotError, ValueError):
+    """A bad configuration value (tracker config key, size option ...), naming the key."""

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from amot_cli.detect.model_meta import VISDRONE_NAME
-from amot_cli.detect.onnx_model import OnnxDetector, parse_hw
+from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size
 from amot_cli.metrics.detection import APAccumulator
 from amot_cli.synth import SyntheticScene, get_preset
 from amot_cli.synth.writer import sequence_seed
@@ -68,11 +68,11 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--input-size", default=None, help="override HxW")
+    ap.add_argument("--input-size", default=None, help="override WIDTHxHEIGHT")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/detection_ap"))
     args = ap.parse_args()
     frames = list(load_frames(args.preset, args.seed, args.num_seqs, args.frames))
-    hw = parse_hw(args.input_size) if args.input_size else None
+    hw = parse_input_size(args.input_size) if args.input_size else None
     rows = [evaluate(m, frames, args.threads, hw) for m in args.model]
     result = {"date": dt.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
               "command": "python " + " ".join(sys.argv), "preset": args.preset, "seed": args.seed,

@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from amot_cli.sizes import parse_wh
 from export.appearance import AppearanceConfig, AppearanceMap
 from export.tfjs_graph import TfjsError, TfjsGraph, TfjsModule, load_tfjs
 
@@ -207,9 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("package", help=f"the npm tarball of {PACKAGE} or its models/nanodet.json")
     parser.add_argument("--out", required=True)
-    parser.add_argument("--input-size", default="416x736", help="HEIGHTxWIDTH letterbox size")
+    parser.add_argument("--input-size", default="736x416", help="WIDTHxHEIGHT letterbox size")
     args = parser.parse_args(argv)
-    h, w = (int(v) for v in args.input_size.lower().split("x"))
+    w, h = parse_wh(args.input_size, "--input-size", multiple_of=32)
     report = convert(args.package, args.out, (h, w))
     print(json.dumps({k: v for k, v in report.items() if k != "props"}, indent=1, default=str))
     return 0

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from amot_cli.sizes import parse_wh
 from export.data import SynthStream
 from export.jde_small import DEFAULT_CLASSES, JDESmall, count_parameters
 from export.losses import JDELoss
@@ -38,7 +39,8 @@ class _Batches(IterableDataset):
 
 
 def _hw(text: str) -> tuple[int, int]:
-    h, w = (int(v) for v in text.lower().split("x"))
+    """'672x384' (WIDTHxHEIGHT, amot's one size convention) -> (H, W)."""
+    w, h = parse_wh(text, "size", multiple_of=32)
     return h, w
 
 
@@ -58,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--input", type=_hw, default=(384, 672), help="letterbox size HxW")
-    ap.add_argument("--crop", type=_hw, default=(256, 448), help="training crop HxW")
+    ap.add_argument("--input", type=_hw, default=(384, 672), help="letterbox size WIDTHxHEIGHT (672x384)")
+    ap.add_argument("--crop", type=_hw, default=(256, 448), help="training crop WIDTHxHEIGHT (448x256)")
     ap.add_argument("--num-ids", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)

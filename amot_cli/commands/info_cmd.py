@@ -11,27 +11,38 @@ QUANT_OPS = ("QuantizeLinear", "DequantizeLinear", "QLinearConv", "QLinearMatMul
              "MatMulInteger", "DynamicQuantizeLinear")
 
 
-def _shape(dims: list[Any]) -> list[int | str]:
-    """onnxruntime dims (int, symbolic str, or None) -> JSON-friendly list."""
-    return [d if isinstance(d, int) else (str(d) if d else "?") for d in dims]
+def _shape(dims: list[Any], stride: int | None = None) -> list[int | str]:
+    """onnxruntime dims (int, or a symbolic name / None for a dynamic dim) -> JSON-friendly list.
+
+    The exporter's or quantiser's own names for dynamic dims (``Sigmoidhm_dim_0``,
+    ``out_height``) mean nothing to a user; a dynamic dim of an NCHW tensor is shown by its
+    role in the contract: ``N`` (batch), ``H`` / ``W`` (input) or ``H/s`` / ``W/s`` (a stride-s
+    output map); other dynamic dims as ``?``."""
+    out: list[int | str] = []
+    for k, d in enumerate(dims):
+        if isinstance(d, int):
+            out.append(d)
+        elif k == 0:
+            out.append("N")
+        elif len(dims) == 4 and k >= 2:
+            axis = "HW"[k - 2]
+            out.append(axis if stride is None else f"{axis}/{stride}")
+        else:
+            out.append("?")
+    return out
 
 
 def _graph_facts(path: Path) -> dict[str, Any] | None:
-    """Opset per domain and quantisation op counts via ``onnx`` (None if it is not installed)."""
+    """Opset per domain and quantisation op counts, read from the file (no ``onnx`` needed:
+    :mod:`amot_cli.detect.onnx_proto`); None if the file cannot be parsed."""
+    from amot_cli.detect.onnx_proto import ProtoError, read_graph_facts
+
     try:
-        import onnx
-    except ImportError:
+        facts = read_graph_facts(path)
+    except (OSError, ProtoError):   # onnxruntime accepted the file; just skip the facts
         return None
-    try:
-        model = onnx.load(str(path), load_external_data=False)
-    except Exception:  # noqa: BLE001 - onnxruntime already accepted the file; just skip the facts
-        return None
-    opset = {(imp.domain or "ai.onnx"): int(imp.version) for imp in model.opset_import}
-    counts: dict[str, int] = {}
-    for node in model.graph.node:
-        if node.op_type in QUANT_OPS:
-            counts[node.op_type] = counts.get(node.op_type, 0) + 1
-    return {"opset": opset, "quant_ops": counts, "nodes": len(model.graph.node)}
+    counts = {op: n for op, n in facts.op_counts.items() if op in QUANT_OPS}
+    return {"opset": facts.opset, "quant_ops": counts, "nodes": facts.nodes}
 
 
 def model_info(model: str | None) -> dict[str, Any]:
@@ -81,7 +92,8 @@ def model_info(model: str | None) -> dict[str, Any]:
         },
         "inputs": [{"name": i.name, "shape": _shape(i.shape), "type": i.type}
                    for i in det.session.get_inputs()],
-        "outputs": [{"name": o.name, "shape": _shape(o.shape), "type": o.type}
+        "outputs": [{"name": o.name, "shape": _shape(o.shape, meta.appearance_stride if o.name == "id"
+                                                      else meta.stride), "type": o.type}
                     for o in det.session.get_outputs()],
         "opset": facts["opset"] if facts else None,
         "int8": bool(facts["quant_ops"].get("QuantizeLinear") or facts["quant_ops"].get("QLinearConv"))
@@ -114,7 +126,8 @@ def format_info(info: dict[str, Any]) -> str:
         ("size", _fmt_bytes(info["size_bytes"])),
         ("contract", str(m["contract"])),
         ("head", m["head"]),
-        ("input size", f"{m['input_size'][0]}x{m['input_size'][1]} (HxW)"),
+        ("input size", f"{m['input_size'][1]}x{m['input_size'][0]} (WIDTHxHEIGHT; amot.input_size "
+                       f"{m['input_size'][0]}x{m['input_size'][1]} is H x W)"),
     ]
     if m["head"] == "centernet" or m["stride"]:
         rows.append(("stride", str(m["stride"])))

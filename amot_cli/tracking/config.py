@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from amot_cli.errors import AmotError
+from amot_cli.errors import ConfigError
 
 #: VisDrone category ids (SPEC "Outputs") used by the per-class low-score overrides.
 VAN, TRUCK, BUS = 5, 6, 9
@@ -95,7 +95,7 @@ class TrackerConfig:
             "baseline": {"amc": False, "mtc": False, "motion_gate": True},
         }
         if name not in presets:
-            raise AmotError(f"unknown tracker preset {name!r} (choose from {', '.join(presets)})")
+            raise ConfigError(f"unknown tracker preset {name!r} (choose from {', '.join(presets)})")
         return cls.from_dict({**presets[name], **overrides})
 
     def motion_only(self) -> "TrackerConfig":
@@ -113,7 +113,7 @@ class TrackerConfig:
     def from_dict(cls, d: dict[str, Any]) -> "TrackerConfig":
         """Build from a plain dict; ``preset: NAME`` starts from that preset."""
         if not isinstance(d, dict):
-            raise AmotError("tracker config must be a mapping of key: value")
+            raise ConfigError("tracker config must be a mapping of key: value")
         d = dict(d)
         base = cls()
         if "preset" in d:
@@ -123,7 +123,7 @@ class TrackerConfig:
         values = base.to_dict()
         for key, value in d.items():
             if key not in names:
-                raise AmotError(f"unknown tracker config key {key!r}")
+                raise ConfigError(f"unknown tracker config key {key!r}")
             values[key] = _coerce(key, value, values[key])
         return cls(**values)
 
@@ -135,13 +135,13 @@ class TrackerConfig:
         try:
             text = p.read_text(encoding="utf-8")
         except OSError as exc:
-            raise AmotError(f"cannot read tracker config {p}: {exc.strerror}") from None
+            raise ConfigError(f"cannot read tracker config {p}: {exc.strerror}") from None
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             line = getattr(getattr(exc, "problem_mark", None), "line", None)
             where = f" line {line + 1}" if line is not None else ""
-            raise AmotError(f"tracker config {p}{where}: not valid YAML") from None
+            raise ConfigError(f"tracker config {p}{where}: not valid YAML") from None
         return cls.from_dict(data or {})
 
     # ----------------------------------------------------------------- validate
@@ -153,30 +153,30 @@ class TrackerConfig:
         for key in unit:
             v = getattr(self, key)
             if not 0.0 <= v <= 1.0:
-                raise AmotError(f"tracker config {key}={v} must be in [0, 1]")
+                raise ConfigError(f"tracker config {key}={v} must be in [0, 1]")
         if not 0.0 <= self.ema_alpha < 1.0:
-            raise AmotError(f"tracker config ema_alpha={self.ema_alpha} must be in [0, 1)")
+            raise ConfigError(f"tracker config ema_alpha={self.ema_alpha} must be in [0, 1)")
         if self.low_thresh > self.high_thresh:
-            raise AmotError("tracker config low_thresh must not exceed high_thresh")
+            raise ConfigError("tracker config low_thresh must not exceed high_thresh")
         for c, v in self.low_thresh_by_class.items():
             if v is not None and not 0.0 <= v <= 1.0:
-                raise AmotError(f"tracker config low_thresh_by_class[{c}]={v} must be in [0, 1]")
+                raise ConfigError(f"tracker config low_thresh_by_class[{c}]={v} must be in [0, 1]")
         if self.amc_direction not in ("both", "forward", "backward"):
-            raise AmotError(f"tracker config amc_direction={self.amc_direction!r} must be "
+            raise ConfigError(f"tracker config amc_direction={self.amc_direction!r} must be "
                             "'both', 'forward' or 'backward'")
         if self.cost_form not in (1, 2, 3):
-            raise AmotError(f"tracker config cost_form={self.cost_form} must be 1, 2 or 3")
+            raise ConfigError(f"tracker config cost_form={self.cost_form} must be 1, 2 or 3")
         for key in ("sigma", "mtc_lambda_px"):
             if getattr(self, key) <= 0:
-                raise AmotError(f"tracker config {key}={getattr(self, key)} must be > 0")
+                raise ConfigError(f"tracker config {key}={getattr(self, key)} must be > 0")
         for key in ("track_buffer", "mtc_min_history", "mtc_consecutive", "mtc_buffer_size"):
             if getattr(self, key) < 1:
-                raise AmotError(f"tracker config {key}={getattr(self, key)} must be >= 1")
+                raise ConfigError(f"tracker config {key}={getattr(self, key)} must be >= 1")
         if not self.appearance and (self.amc or self.mtc):
-            raise AmotError("tracker config appearance=false needs amc=false and mtc=false "
+            raise ConfigError("tracker config appearance=false needs amc=false and mtc=false "
                             "(both use the appearance map)")
         if self.mtc_buffer_size < max(self.mtc_min_history, self.mtc_consecutive):
-            raise AmotError("tracker config mtc_buffer_size must be >= mtc_min_history "
+            raise ConfigError("tracker config mtc_buffer_size must be >= mtc_min_history "
                             "and mtc_consecutive")
 
     def max_time_lost(self, frame_rate: float) -> int:
@@ -191,31 +191,31 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
     """Type-check ``value`` against the type of the field's default; one-line errors."""
     if key == "low_thresh_by_class":
         if not isinstance(value, dict):
-            raise AmotError(f"tracker config {key} must be a mapping of class id: score or null")
+            raise ConfigError(f"tracker config {key} must be a mapping of class id: score or null")
         out: dict[int, float | None] = {}
         for c, v in value.items():
             try:
                 cid = int(c)
             except (TypeError, ValueError):
-                raise AmotError(f"tracker config {key} has a non-integer class id {c!r}") from None
+                raise ConfigError(f"tracker config {key} has a non-integer class id {c!r}") from None
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise AmotError(f"tracker config {key}[{c}] must be a number or null")
+                raise ConfigError(f"tracker config {key}[{c}] must be a number or null")
             out[cid] = None if v is None else float(v)
         return out
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise AmotError(f"tracker config {key} must be true or false, got {value!r}")
+            raise ConfigError(f"tracker config {key} must be true or false, got {value!r}")
         return value
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise AmotError(f"tracker config {key} must be an integer, got {value!r}")
+            raise ConfigError(f"tracker config {key} must be an integer, got {value!r}")
         return value
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise AmotError(f"tracker config {key} must be a number, got {value!r}")
+            raise ConfigError(f"tracker config {key} must be a number, got {value!r}")
         return float(value)
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise AmotError(f"tracker config {key} must be a string, got {value!r}")
+            raise ConfigError(f"tracker config {key} must be a string, got {value!r}")
         return value
     return value
