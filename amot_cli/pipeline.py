@@ -1,8 +1,9 @@
 """Track one sequence end to end: decode -> detect -> associate -> write.
 
-Three stages overlap in threads joined by bounded queues: a reader decodes and letterboxes
-frames ahead, the main thread runs the network and the tracker (onnxruntime and OpenCV release the GIL), and
-a writer thread draws and encodes the annotated video. Outputs are written under temporary
+Four stages overlap in threads joined by bounded queues: a reader decodes and letterboxes
+frames ahead, a network thread runs the model on them, the main thread decodes the heads and
+runs the tracker (frame t's while the network works on t+1; onnxruntime, OpenCV and BLAS
+release the GIL), and a writer thread draws and encodes the annotated video. Outputs are written under temporary
 names and renamed when complete; an interrupted sequence leaves nothing behind, and a source
 that breaks mid-way keeps what was tracked up to the broken frame.
 """
@@ -83,13 +84,7 @@ class _Reader(threading.Thread):
         self.out: queue.Queue = queue.Queue(maxsize=6)
 
     def _put(self, item: object) -> bool:
-        while not self.stop.is_set():
-            try:
-                self.out.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return _put_until_stopped(self.out, item, self.stop)
 
     def run(self) -> None:
         frames = self.source.frames(max_frames=self.opts.max_frames, stride=self.opts.frame_stride)
@@ -109,6 +104,48 @@ class _Reader(threading.Thread):
         finally:
             frames.close()
             self._put(_END)
+
+
+class _Network(threading.Thread):
+    """Runs the network on the reader's items in its own thread, so that frame t+1's network
+    overlaps frame t's head decoding and association on the main thread. Items gain
+    (outputs, network_s); read errors, exceptions and the end mark pass through in order."""
+
+    def __init__(self, upstream: queue.Queue, stop: threading.Event,
+                 run: Callable[[np.ndarray], dict]) -> None:
+        super().__init__(daemon=True, name="network")
+        self.upstream, self.stop, self.run_network = upstream, stop, run
+        self.out: queue.Queue = queue.Queue(maxsize=2)
+
+    def _put(self, item: object) -> bool:
+        return _put_until_stopped(self.out, item, self.stop)
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                item = self.upstream.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if isinstance(item, tuple):
+                try:
+                    t0 = time.perf_counter()
+                    outputs = self.run_network(item[2][0])
+                    item = (*item, outputs, time.perf_counter() - t0)
+                except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+                    item = exc
+            if not self._put(item) or item is _END or (isinstance(item, BaseException)
+                                                       and not isinstance(item, FrameReadError)):
+                return
+
+
+def _put_until_stopped(q: queue.Queue, item: object, stop: threading.Event) -> bool:
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
 
 
 class _Writer(threading.Thread):
@@ -178,37 +215,37 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
     tracker = Tracker(config, frame_rate=source.fps / opts.frame_stride)
     stop = threading.Event()
     reader = _Reader(source, opts, stop, detector.preprocess)
+    network = _Network(reader.out, stop, detector.run)
     writer = _Writer(out_dir / f"{source.name}.mp4", source.fps / opts.frame_stride, opts) if opts.save_video else None
     totals = dict.fromkeys(STAGES, 0.0)
     assoc: dict[str, float] = {}
     cols: tuple[list, list, list, list, list] = ([], [], [], [], [])
     t_start = time.perf_counter()
     reader.start()
+    network.start()
     if writer is not None:
         writer.start()
     keep = False
     try:
         while True:
-            item = reader.out.get()
+            item = network.out.get()
             if item is _END:
                 break
             if isinstance(item, FrameReadError):
                 res.status, res.broke_at_frame, res.error = "partial", item.frame, str(item)
                 continue
-            if isinstance(item, Exception):
+            if isinstance(item, BaseException):
                 raise item
-            number, image, (tensor, lb), decode_s, preprocess_s = item
+            number, image, (tensor, lb), decode_s, preprocess_s, outputs, network_s = item
             if writer is not None and res.frames == 0:
                 writer.video.open(image.shape[1], image.shape[0])  # fork ffmpeg outside BLAS calls
-            t1 = time.perf_counter()
-            outputs = detector.run(tensor)
             t2 = time.perf_counter()
             dets, reid = detector.decode(outputs, lb, image.shape[:2])
             t3 = time.perf_counter()
             tracked = tracker.update(dets, reid, image.shape[:2])
             t4 = time.perf_counter()
             for k, v in zip(("decode", "preprocess", "network", "decode_heads", "association"),
-                            (decode_s, preprocess_s, t2 - t1, t3 - t2, t4 - t3)):
+                            (decode_s, preprocess_s, network_s, t3 - t2, t4 - t3)):
                 totals[k] += v
             for k, v in tracker.last_timings.items():
                 assoc[k] = assoc.get(k, 0.0) + v
@@ -232,6 +269,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
         raise
     finally:
         stop.set()
+        network.join(timeout=5)
         reader.join(timeout=5)
     if writer is not None:
         writer.finish(keep=True)

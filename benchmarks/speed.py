@@ -1,18 +1,22 @@
-"""End-to-end speed of ``amot track`` on a 1280x720 video: per-stage ms and FPS for the fp32
-and int8 models at two input sizes, with and without the annotated video output.
+"""End-to-end speed of ``amot track`` on a 1280x720 video against the network alone: per-stage
+ms, end-to-end FPS and their ratio, for the fp32 and int8 models at two input sizes, with
+and without the annotated video output.
 
     python benchmarks/speed.py [--models models/amot-synth-s.onnx models/amot-synth-s-int8.onnx]
-        [--sizes 384x672 608x1088] [--frames 120] [--repeats 3]
+        [--sizes 672x384 1088x608] [--frames 120] [--repeats 3] [--video FILE.mp4]
 
 Runs :func:`amot_cli.pipeline.track_sequence` (the code behind ``amot track``: decode thread,
-network + tracker on the main thread, draw + H.264 encode thread) with ``preset("amot")`` on
-a synthetic ``uav`` video (``amot synth --video``, seed 4000). Per-stage times are the
-pipeline's own mean ms per frame (``decode`` and ``draw``/``encode`` overlap the main thread:
-they run in other threads; ``encode`` is the time to hand a frame to the ffmpeg process,
+network thread, head decoding + tracker on the main thread, draw + H.264 encode thread) with
+``preset("amot")`` on a synthetic ``uav`` video (``amot synth --video``, seed 4000) or on
+``--video``. In the same run, interleaved with the tracking runs, the **network alone**: the
+same detector (same threads) on the same frames' input tensors, one ``session.run`` after the
+other; ``ratio`` = end-to-end FPS / network-alone FPS (the frame loop's cost beyond the
+network), ``ratio_in_run`` = end-to-end FPS / the FPS of the pipeline's own network stage.
+Per-stage times are the pipeline's own mean ms per frame (``decode`` and ``draw``/``encode``
+overlap the other threads; ``encode`` is the time to hand a frame to the ffmpeg process,
 which encodes in parallel); ``association`` steps are ``Tracker.last_timings``. Every number
-is the median over ``--repeats`` runs after one warm-up frame. The association time against
-the number of tracks is ``benchmarks/bench_association.py`` (results/association.md); the
-tracker time of peers on identical detections comes from ``frame_stride.json``.
+is the median over ``--repeats`` runs after one warm-up frame. Sizes are WIDTHxHEIGHT.
+The association time against the number of tracks is ``benchmarks/bench_association.py``.
 Writes benchmarks/results/speed.json and speed.md.
 """
 from __future__ import annotations
@@ -27,7 +31,10 @@ from typing import Any
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from amot_cli.detect.onnx_model import OnnxDetector, parse_hw  # noqa: E402
+import os  # noqa: E402
+import time  # noqa: E402
+
+from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size  # noqa: E402
 from amot_cli.io.sources import open_video  # noqa: E402
 from amot_cli.pipeline import TrackOptions, track_sequence  # noqa: E402
 from amot_cli.synth.writer import write_sequences  # noqa: E402
@@ -50,23 +57,44 @@ def make_video(data_dir: Path, frames: int) -> Path:
     return written[0]
 
 
+def network_alone_ms(detector: OnnxDetector, tensors: list) -> float:
+    """Median ms of one ``session.run`` over the given input tensors, one after the other."""
+    times = []
+    for tensor in tensors:
+        t0 = time.perf_counter()
+        detector.run(tensor)
+        times.append(time.perf_counter() - t0)
+    return 1000.0 * statistics.median(times)
+
+
 def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: bool, repeats: int,
             threads: int | None) -> dict[str, Any]:
-    """Median FPS and stage ms over ``repeats`` runs of one configuration."""
+    """Median FPS, stage ms and network-alone ms over ``repeats`` interleaved runs."""
     detector = OnnxDetector(model, threads=threads, input_hw=input_hw)
     src = open_video(video)
-    detector.detect(next(src.frames(max_frames=1))[1])   # session warm-up
-    runs = []
+    tensors = [detector.preprocess(img)[0] for _, img in src.frames()]
+    detector.run(tensors[0])                              # session warm-up
+    runs, alone, outputs = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
+            alone.append(network_alone_ms(detector, tensors))
             res = track_sequence(src, detector, TrackerConfig.preset("amot"), Path(tmp),
-                                 TrackOptions(save_video=save_video)).to_dict()
-            runs.append(res)
+                                 TrackOptions(save_video=save_video))
+            runs.append(res.to_dict())
+            outputs.append(Path(res.outputs[0]).read_bytes())
     med = statistics.median
+    fps = med(r["fps_end_to_end"] for r in runs)
+    net_ms = med(alone)
+    stage_net = med(r["stage_ms"]["network"] for r in runs)
     return {"model": model.name, "source": detector.meta.source, "input_hw": list(input_hw),
             "save_video": save_video, "frames": runs[0]["frames"], "repeats": repeats,
-            "fps_end_to_end": round(med(r["fps_end_to_end"] for r in runs), 2),
+            "fps_end_to_end": round(fps, 2),
             "fps_all_runs": [r["fps_end_to_end"] for r in runs],
+            "network_alone_ms": round(net_ms, 2), "network_alone_all_runs": [round(v, 2) for v in alone],
+            "fps_network_alone": round(1000.0 / net_ms, 2),
+            "ratio": round(fps * net_ms / 1000.0, 3),
+            "ratio_in_run": round(fps * stage_net / 1000.0, 3),
+            "identical_outputs_across_runs": all(o == outputs[0] for o in outputs),
             "stage_ms": {k: round(med(r["stage_ms"][k] for r in runs), 2) for k in STAGES if k in runs[0]["stage_ms"]},
             "association_ms": {k: round(med(r["association_ms"].get(k, 0.0) for r in runs), 3) for k in STEPS},
             "tracks_per_run": runs[0]["tracks"]}
@@ -93,12 +121,14 @@ def render(payload: dict[str, Any]) -> str:
               f"`uav`); tracker `preset(\"amot\")`; median of {payload['rows'][0]['repeats']} runs; "
               f"onnxruntime threads {payload['threads'] or 'default'}, BLAS threads "
               f"{payload['machine']['blas_threads_env']['OPENBLAS_NUM_THREADS'] or 'default'}.", ""]
-    headers = ["model", "input", "video out", "FPS", *STAGES, *[f"assoc:{s}" for s in STEPS]]
+    headers = ["model", "input (WxH)", "video out", "FPS", "network alone FPS", "ratio",
+               "ratio in run", *STAGES, *[f"assoc:{s}" for s in STEPS]]
     body = []
     for r in payload["rows"]:
-        body.append([r["model"], "x".join(map(str, r["input_hw"])), "yes" if r["save_video"] else "no",
-                     f"{r['fps_end_to_end']:.1f}", *[f"{r['stage_ms'][s]:.1f}" if s in r["stage_ms"] else "–"
-                                                     for s in STAGES],
+        body.append([r["model"], f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
+                     f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', float('nan')):.1f}",
+                     f"{r.get('ratio', float('nan')):.2f}", f"{r.get('ratio_in_run', float('nan')):.2f}",
+                     *[f"{r['stage_ms'][s]:.1f}" if s in r["stage_ms"] else "–" for s in STAGES],
                      *[f"{r['association_ms'][s]:.2f}" for s in STEPS]])
     lines += ["### End-to-end FPS and mean ms per frame per stage", "", common.markdown_table(headers, body), ""]
     lines += ["### Targets (int8 default model, default input, 1280x720)", ""]
@@ -132,7 +162,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=[str(common.REPO / "models" / common.FP32_MODEL),
                                                     str(common.REPO / "models" / common.INT8_MODEL)])
-    ap.add_argument("--sizes", nargs="+", default=["384x672", "608x1088"], help="input H x W")
+    ap.add_argument("--sizes", nargs="+", default=["672x384", "1088x608"], help="inputs, WIDTHxHEIGHT")
+    ap.add_argument("--video", default=None, help="a video to time on (default: the synthetic one)")
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
@@ -142,17 +173,21 @@ def main(argv: list[str] | None = None) -> None:
     common.add_blas_arg(ap)
     args = ap.parse_args(argv)
     common.ensure_blas_threads(args.blas_threads)
-    video = make_video(Path(args.data_dir), args.frames)
-    sizes = [parse_hw(s) for s in args.sizes]
+    video = Path(args.video) if args.video else make_video(Path(args.data_dir), args.frames)
+    sizes = [parse_input_size(s) for s in args.sizes]
+    load_start = os.getloadavg()
     rows = []
     for model in map(Path, args.models):
         for hw in sizes:
             for save in (False,) if args.no_video_runs else (False, True):
                 r = measure(model, hw, video, save, args.repeats, args.threads)
-                print(f"  {model.name} {hw[0]}x{hw[1]} video={save}: {r['fps_end_to_end']} FPS", file=sys.stderr)
+                print(f"  {model.name} {hw[1]}x{hw[0]} video={save}: {r['fps_end_to_end']} FPS, network "
+                      f"alone {r['fps_network_alone']} FPS, ratio {r['ratio']} (in run "
+                      f"{r['ratio_in_run']}), stages {r['stage_ms']}", file=sys.stderr)
                 rows.append(r)
     det = OnnxDetector(Path(args.models[-1]))
     payload = {"benchmark": NAME, "command": common.command_line(), "machine": common.machine_info(),
+               "load_avg_start": load_start, "load_avg_end": os.getloadavg(),
                "model": common.model_info(det), "video": str(video), "threads": args.threads,
                "default_hw": list(det.meta.input_hw), "results_dir": str(args.out), "rows": rows}
     common.write_results(args.out, NAME, payload, render(payload))

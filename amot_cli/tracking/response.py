@@ -55,6 +55,7 @@ SUMMARY_KEY = "response_summary"  # where frame_summary keeps a frame's summary
 # speed-only adaptation of ResponseEngine: after FAIL_STREAK maps in a row on which the bound
 # pruned too little, "auto" skips summarising the next SKIP_MAPS maps, then tries again
 FAIL_STREAK, SKIP_MAPS = 3, 30
+BASIS_REFRESH = 10         # ResponseEngine re-estimates the basis every this many maps
 METHODS = ("auto", "dense", "pruned")
 
 
@@ -107,22 +108,28 @@ class MapSummary:
             self.stats = {"calls": 0, "candidates": 0, "fallbacks": 0}
 
 
-def summarize(reid_map_dhw: NDArray[np.float32], map_hw: tuple[int, int] | None = None
-              ) -> MapSummary:
+def summarize(reid_map_dhw: NDArray[np.float32], map_hw: tuple[int, int] | None = None,
+              basis_dp: NDArray[np.float32] | None = None) -> MapSummary:
     """The pruned path's summary of a (D, HW) map with column norms <= 1 (computed afresh;
     :func:`frame_summary` keeps one per ``ReidFrame``). map_hw: (H, W) with H * W = HW
-    (default: one row of cells).
+    (default: one row of cells). basis_dp: a (D, p) orthonormal basis to use (e.g. the
+    previous frame's: maps change slowly) instead of estimating one; any orthonormal basis
+    keeps the bound exact, a good one prunes more.
 
     Cost: one (p x D) @ (D x HW) product (one pass over the map), a few passes over the
-    (p + 1, HW) coordinates and a basis from ``_BASIS_RUNS`` runs of cells.
+    (p + 1, HW) coordinates and, without ``basis_dp``, a basis from ``_BASIS_RUNS`` runs of
+    cells.
     """
     x = reid_map_dhw
     d, hw = x.shape
     h, w = map_hw if map_hw is not None else (1, hw)
     if h * w != hw:
         raise ValueError(f"map_hw {map_hw} does not match a map of {hw} cells")
-    p = min(RANK, d)
-    basis = _dominant_basis(x, p)
+    if basis_dp is not None and basis_dp.shape[0] == d:
+        basis = np.ascontiguousarray(basis_dp, dtype=np.float32)
+    else:
+        basis = _dominant_basis(x, min(RANK, d))
+    p = basis.shape[1]
     rows = np.empty((p + 1, hw), np.float32)
     np.matmul(np.ascontiguousarray(basis.T), x, out=rows[:p])
     e2 = np.einsum("ph,ph->h", rows[:p], rows[:p])
@@ -178,11 +185,12 @@ def cells_of_blocks(blocks: NDArray[np.intp], map_hw: tuple[int, int]) -> NDArra
     return np.sort((ys * w + xs)[inside])
 
 
-def frame_summary(reid: ReidFrame) -> MapSummary:
-    """The summary of ``reid``'s map, computed once and kept on the frame (``reid.derived``)."""
+def frame_summary(reid: ReidFrame, basis_dp: NDArray[np.float32] | None = None) -> MapSummary:
+    """The summary of ``reid``'s map, computed once (with ``basis_dp`` if given, see
+    :func:`summarize`) and kept on the frame (``reid.derived``)."""
     s = reid.derived.get(SUMMARY_KEY)
     if s is None:
-        s = reid.derived[SUMMARY_KEY] = summarize(reid.reid_map_dhw, reid.map_hw)
+        s = reid.derived[SUMMARY_KEY] = summarize(reid.reid_map_dhw, reid.map_hw, basis_dp)
     return s
 
 
@@ -332,17 +340,23 @@ def _pruned_argmax(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummary
 def _exact_on(q: NDArray[np.float32], x: NDArray[np.float32], cells: NDArray[np.intp],
               qn: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float32]]:
     """Peak cell and similarity of each query over the (ascending) ``cells`` only: the float32
-    product, near-ties (``TIE_TOL``) re-scored by ``_break_ties``."""
-    sim = q @ x[:, cells]
+    product; where a query has several cells within ``TIE_TOL`` of its maximum, those are
+    re-scored in float64 exactly as ``_break_ties`` does (from the same gathered columns) and
+    the highest wins, ties to the lowest flat index."""
+    cols = x[:, cells]
+    sim = q @ cols
     best = sim.max(axis=1)
     near = sim >= (best - TIE_TOL * qn.astype(np.float32))[:, None]
-    arg = sim.argmax(axis=1)
-    out_cells, out_sim = cells[arg], best
+    out_cells, out_sim = cells[sim.argmax(axis=1)], best
     multi = np.flatnonzero(near.sum(axis=1) > 1)
     if multi.size:
-        r, k = np.nonzero(near[multi])
-        c, v = _break_ties(q[multi], x, r, cells[k], sim[multi[r], k])
-        out_cells[multi], out_sim[multi] = c, v
+        r, k = np.nonzero(near[multi])                 # row-major: cells ascending per row
+        rows = multi[r]
+        v64 = (cols[:, k].astype(np.float64) * q[rows].T.astype(np.float64)).sum(axis=0)
+        order = np.lexsort((k, -v64, r))               # by row, value desc, cell asc
+        lead = order[np.r_[True, r[order][1:] != r[order][:-1]]]
+        out_cells[rows[lead]] = cells[k[lead]]
+        out_sim[rows[lead]] = v64[lead].astype(np.float32)
     return out_cells, out_sim
 
 
@@ -406,7 +420,9 @@ class ResponseEngine:
     method "auto" (default): the pruned path on maps that are already summarised or when
     there are at least ``MIN_QUERIES_TO_SUMMARIZE`` queries; after ``FAIL_STREAK`` maps in a row
     on which the bound pruned too little, the next ``SKIP_MAPS`` maps go dense without a
-    summary. "dense" / "pruned" force a path. Every choice gives the same peaks.
+    summary. "dense" / "pruned" force a path. Every choice gives the same peaks. A new map's
+    summary reuses the basis of the last one (re-estimated every ``BASIS_REFRESH`` maps and
+    after a map the bound could not prune): maps of one sequence change slowly.
     """
 
     def __init__(self, method: str = "auto") -> None:
@@ -415,6 +431,8 @@ class ResponseEngine:
         self.method = method
         self.streak = 0
         self.skip = 0
+        self.basis: NDArray[np.float32] | None = None
+        self.basis_uses = 0
 
     def peaks(self, queries_md: NDArray[np.floating], reid: ReidFrame,
               hint_px: NDArray[np.floating] | None = None) -> Peaks:
@@ -433,13 +451,18 @@ class ResponseEngine:
             if m < MIN_QUERIES_TO_SUMMARIZE or self.skip > 0:
                 self.skip = max(0, self.skip - (m >= MIN_QUERIES_TO_SUMMARIZE))
                 method = "dense"
-        if method != "dense":
-            summary = frame_summary(reid)
+        if method != "dense" and summary is None:
+            reuse = self.basis if self.basis_uses < BASIS_REFRESH else None
+            summary = frame_summary(reid, reuse)
+            self.basis, self.basis_uses = summary.basis_dp, (self.basis_uses + 1 if reuse is not None
+                                                             else 1)
         hints = None if hint_px is None else reid.image_to_cells(hint_px)
         cells, sim, pruned = _argmax(q, x, method, summary, hints)
         if pruned is True:
             self.streak = 0
-        elif pruned is False and method == "auto":
+        elif pruned is False:
+            self.basis = None
+        if pruned is False and method == "auto":
             self.streak += 1
             if self.streak >= FAIL_STREAK:
                 self.streak, self.skip = 0, SKIP_MAPS

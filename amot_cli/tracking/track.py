@@ -8,14 +8,17 @@ tracks are Removed at once.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
-from enum import IntEnum
 
 import numpy as np
 from numpy.typing import NDArray
 
 
-class TrackState(IntEnum):
+class TrackState:
+    """Track states as plain ints (not an IntEnum: comparing and stacking enum members in
+    the per-frame NumPy code costs a dunder-attribute probe of the enum class each time)."""
+
     New = 0
     Tracked = 1
     Lost = 2
@@ -66,7 +69,7 @@ class Track:
     @property
     def box_xyxy(self) -> NDArray[np.float64]:
         """Kalman box (4,) x1 y1 x2 y2 image px."""
-        cx, cy, a, h = self.mean[:4]
+        cx, cy, a, h = self.mean[:4].tolist()      # Python floats: the same float64 arithmetic
         w = a * h
         return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
 
@@ -107,7 +110,8 @@ class Track:
         e = np.asarray(emb, dtype=np.float32)
         self.curr_emb = e
         s = alpha * self.smooth_emb + (1.0 - alpha) * e
-        self.smooth_emb = (s / max(float(np.linalg.norm(s)), 1e-12)).astype(np.float32)
+        norm = math.sqrt(float(s.dot(s))) if s.dtype == np.float64 else float(np.sqrt(s.dot(s)))
+        self.smooth_emb = (s / max(norm, 1e-12)).astype(np.float32)   # = np.linalg.norm(s)
 
     def mark_lost(self) -> None:
         self.state = TrackState.Lost
