@@ -25,11 +25,17 @@ from amot_cli.detect.preprocess import preprocess
 from amot_cli.errors import AmotError
 from export.onnx_export import INPUT_NAME, save_atomic, set_metadata
 
-# Outputs whose final conv stays float by default: the heatmap decides which detections
+# Outputs kept float by default, per head family: the class scores decide which detections
 # exist and the ReID map feeds every cosine similarity, both sensitive to int8 rounding.
-DEFAULT_FP32_HEADS: tuple[str, ...] = ("hm", "id")
-# Ops on the way from a head's last conv to its graph output (e.g. the exported sigmoid).
-_PASS_THROUGH = {"Sigmoid", "Identity", "Relu"}
+FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "id"), "gfl": ("cls", "id"),
+                                          "yolo": ("id",)}
+DEFAULT_FP32_HEADS: tuple[str, ...] = FP32_HEADS["centernet"]
+# The ops that get int8 inputs: the compute ops and the layout ops between them. Measured on the
+# NanoDet conversion: also quantizing the shape arithmetic of the traced graph (Slice, Reshape,
+# Transpose, Pad, Sigmoid, Div ...) dropped its top scores from 0.83 to 0.2; this set keeps
+# them within 0.08.
+QUANTIZED_OPS: tuple[str, ...] = ("Conv", "MatMul", "Gemm", "Add", "Relu", "LeakyRelu", "MaxPool",
+                                  "Resize", "Concat")
 
 
 @dataclass(frozen=True)
@@ -64,20 +70,26 @@ class FrameCalibrationReader(CalibrationDataReader):
 
 
 def head_nodes(model: onnx.ModelProto, heads: Sequence[str]) -> list[str]:
-    """Names of the nodes from each head's last ``Conv`` to its graph output ``heads[i]``."""
+    """Names of the nodes between each output ``heads[i]`` and the last ``Conv`` on every path
+    into it (those convs included): a CenterNet head's conv + sigmoid, a GFL model's per-level
+    head convs with their reshapes and the concatenation, a training-free appearance map's
+    pooling arithmetic all the way back to the input."""
     producer = {out: node for node in model.graph.node for out in node.output}
     outputs = {o.name for o in model.graph.output}
     names: list[str] = []
+    seen: set[str] = set()
     for head in heads:
         if head not in outputs:
             raise AmotError(f"model has no output named {head!r} to keep in float")
-        node = producer.get(head)
-        while node is not None and node.op_type in _PASS_THROUGH:
+        stack = [producer[head]] if head in producer else []
+        while stack:
+            node = stack.pop()
+            if node.name in seen:
+                continue
+            seen.add(node.name)
             names.append(node.name)
-            node = producer.get(node.input[0])
-        if node is None or node.op_type != "Conv":
-            raise AmotError(f"output {head!r} is not produced by a Conv; cannot keep it float")
-        names.append(node.name)
+            if node.op_type != "Conv":
+                stack.extend(producer[i] for i in node.input if i in producer)
     return names
 
 
@@ -91,6 +103,22 @@ def _name_nodes(model: onnx.ModelProto) -> None:
                 name += "_"
             node.name = name
             seen.add(name)
+
+
+def _fold_constants(src: Path, dst: Path) -> Path:
+    """onnxruntime's basic graph optimisations (constant folding, redundant-node removal) into
+    ``dst``. Graphs traced from other frameworks compute pads and shapes with small constant
+    subgraphs (``ConstantOfShape``, ``Slice``, ``Concat`` of constants); quantizing those
+    activations breaks the model (measured: the NanoDet conversion's top scores fell from 0.83
+    to 0.19), folding them first leaves only real activations to calibrate."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    opts.optimized_model_filepath = str(dst)
+    opts.log_severity_level = 3
+    ort.InferenceSession(str(src), opts, providers=["CPUExecutionProvider"])
+    return dst
 
 
 def _shape_preprocess(src: Path, dst: Path) -> Path:
@@ -110,17 +138,20 @@ def _shape_preprocess(src: Path, dst: Path) -> Path:
 
 def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                   calib_images: Sequence[NDArray[np.uint8]], *,
-                  fp32_heads: Sequence[str] = DEFAULT_FP32_HEADS, per_channel: bool = True,
+                  fp32_heads: Sequence[str] | None = None, per_channel: bool = True,
                   calib_hw: tuple[int, int] | None = None, shape_preprocess: bool = True,
                   method: CalibrationMethod = CalibrationMethod.MinMax,
-                  activation_type: QuantType = QuantType.QUInt8) -> QuantReport:
+                  activation_type: QuantType = QuantType.QUInt8,
+                  op_types: Sequence[str] = QUANTIZED_OPS) -> QuantReport:
     """Quantize a contract model to int8 weights and activations (QDQ, per-channel).
 
     Args:
         fp32_path: float contract ONNX model (its ``amot.*`` metadata is required).
         out_path: destination int8 model (written atomically).
         calib_images: BGR uint8 frames [H, W, 3] of any size, letterboxed as at runtime.
-        fp32_heads: outputs whose final conv (and sigmoid) stay float; ``()`` quantizes all.
+        fp32_heads: outputs kept float back to their last convs (see :func:`head_nodes`);
+            default :data:`FP32_HEADS` of the model's head family (``id`` only if present);
+            ``()`` quantizes all.
         per_channel: per-output-channel weight scales.
         calib_hw: letterbox size for calibration; default the model's ``amot.input_size``.
             (Smaller sizes calibrate faster; ranges barely depend on it.)
@@ -135,6 +166,9 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
     model = onnx.load_model(str(fp32_path))
     props = {p.key: p.value for p in model.metadata_props}
     meta = ModelMeta.from_props(props, where=str(fp32_path))
+    if fp32_heads is None:
+        present = {o.name for o in model.graph.output}
+        fp32_heads = tuple(h for h in FP32_HEADS[meta.head] if h in present)
     hw = tuple(calib_hw or meta.input_hw)
     calib_meta = dataclasses.replace(meta, input_hw=(hw[0], hw[1]))
 
@@ -142,6 +176,7 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         src = Path(tmp) / "named.onnx"
         _name_nodes(model)
         onnx.save_model(model, str(src))
+        src = _fold_constants(src, Path(tmp) / "folded.onnx")
         if shape_preprocess:
             src = _shape_preprocess(src, Path(tmp) / "prep.onnx")
         prepared = onnx.load_model(str(src))
@@ -153,6 +188,7 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                         quant_format=QuantFormat.QDQ, per_channel=per_channel,
                         activation_type=activation_type, weight_type=QuantType.QInt8,
                         nodes_to_exclude=excluded, calibrate_method=method,
+                        op_types_to_quantize=list(op_types),
                         extra_options={"ActivationSymmetric": False,
                                        "WeightSymmetric": True})
         q_model = onnx.load_model(str(q_path))
