@@ -32,7 +32,7 @@ import numpy as np
 from amot_cli.detect.onnx_model import OnnxDetector
 from amot_cli.detections import Detections, ReidFrame
 from amot_cli.io.mot_text import MotTable, read_mot
-from amot_cli.io.sources import open_mot
+from amot_cli.io.sources import open_mot, open_source
 from amot_cli.metrics import evaluate_tables
 from amot_cli.synth.writer import write_sequences
 from amot_cli.tracking.config import TrackerConfig
@@ -212,7 +212,7 @@ def run_lockstep(seqs: Iterable[BenchSeq], detector: OnnxDetector, specs: Sequen
         t_seq = time.perf_counter()
         for sink in sinks:
             sink.begin(seq)
-        for number, image in open_mot(seq.path).frames():
+        for number, image in open_source(seq.path).frames(max_frames=seq.num_frames):
             t0 = time.perf_counter()
             dets, reid = detector.detect(image)
             stats.seconds += time.perf_counter() - t0
