@@ -41,7 +41,7 @@ from benchmarks.peers_export import NpzSink  # noqa: E402
 
 PEDESTRIAN = 1
 MOT17_DISTRACTOR = 8
-BUNDLED = ("amot-coco-nanodet-int8.onnx", "amot-coco-nanodet.onnx", "amot-synth-s-int8.onnx")
+BUNDLED = ("amot-coco-nanodet-int8.onnx", "amot-synth-s-int8.onnx")
 PEERS = ("bytetrack", "ocsort", "botsort")
 
 
