@@ -24,7 +24,7 @@ def _run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
 def test_info_text(contract_model: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = _run(["info", str(contract_model)], capsys)
     assert code == 0
-    for text in ("toy.onnx", "64x96 (HxW)", "pedestrian (1), car (4)", "stride:", "wh_format:",
+    for text in ("toy.onnx", "96x64 (WIDTHxHEIGHT; amot.input_size 64x96 is H x W)", "pedestrian (1), car (4)", "stride:", "wh_format:",
                  "channel order:", "RGB", "pad value:", "127.5", "reid_dim:", "source:", "tests",
                  "images [1, 3, H, W]", "hm [", "id [", "opset:", "17", "int8 quantised: no",
                  "onnxruntime:", "CPUExecutionProvider"):

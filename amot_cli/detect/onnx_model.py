@@ -146,6 +146,9 @@ class OnnxDetector:
         if threads:
             opts.intra_op_num_threads = int(threads)
             opts.inter_op_num_threads = 1
+        # idle intra-op workers sleep instead of spinning: amot's decode, head-decoding /
+        # association and encode threads run beside the network and need those cores
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self.session = ort.InferenceSession(str(path), opts, providers=resolve_providers(providers))
         except AmotError:
