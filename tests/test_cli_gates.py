@@ -201,3 +201,11 @@ def test_info_without_onnx_package(tmp_path: Path) -> None:
     assert "images [1, 3, H, W]" in out and "hm [N, 5, H/4, W/4]" in out
     assert "_dim_" not in out and "out_height" not in out
     assert "input size:" in out and "672x384 (WIDTHxHEIGHT" in out
+
+
+def test_no_usable_source_names_each_once(clips: Path, model: Path, tmp_path: Path, capsys) -> None:
+    assert run_amot(["track", clips / "text.mp4", clips / "random.mp4", "--model", model,
+                     "-o", tmp_path / "o", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("amot: error: no usable source: ")
+    assert err[0].count("text.mp4") == 1 and err[0].count("random.mp4") == 1

@@ -129,7 +129,8 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
           overwrite, resume, quiet) -> None:
     """Track objects in SOURCES: video files, image folders, MOTChallenge or VisDrone sequences,
     or folders / glob patterns of any of these (batch)."""
-    from amot_cli.batch import DetectorSpec, ensure_writable, latest_run_dir, next_run_dir, run_batch
+    from amot_cli.batch import (DetectorSpec, ensure_writable, failure_reason, latest_run_dir,
+                                next_run_dir, run_batch)
     from amot_cli.detect.onnx_model import parse_input_size
     from amot_cli.io.sources import discover_sources
     from amot_cli.metrics.gates import enforce, parse_gates
@@ -158,7 +159,8 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     if not found and failures:
         if len(failures) == 1:
             raise AmotError(failures[0][1])
-        raise AmotError("no usable source: " + "; ".join(f"{s}: {r}" for s, r in failures))
+        raise AmotError("no usable source: " + "; ".join(f"{s}: {failure_reason(s, None, r)}"
+                                                         for s, r in failures))
     root = Path("runs") / "track"
     if out_dir is not None:
         out = Path(out_dir)
