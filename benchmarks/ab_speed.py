@@ -42,11 +42,16 @@ src = open_video(Path(video))
 tensors = [det.preprocess(img)[0] for _, img in src.frames()]
 det.run(tensors[0])
 times = []
+c0 = time.process_time()
 for t in tensors:
     t0 = time.perf_counter(); det.run(t); times.append(time.perf_counter() - t0)
+net_cpu = 1000 * (time.process_time() - c0) / len(tensors)
+c0 = time.process_time()
 res = track_sequence(src, det, TrackerConfig.preset("amot"), Path(out), TrackOptions(save_video=save))
+cpu = 1000 * (time.process_time() - c0) / res.frames
 d = res.to_dict()
 print(json.dumps({"network_alone_ms": 1000 * statistics.median(times), "fps": d["fps_end_to_end"],
+                  "network_alone_cpu_ms": net_cpu, "cpu_ms_per_frame": cpu,
                   "stage_ms": d["stage_ms"], "association_ms": d["association_ms"],
                   "frames": d["frames"], "result": res.outputs[0]}))
 """
@@ -100,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         summary[name] = {"fps_end_to_end": round(fps, 2), "network_alone_ms": round(net, 2),
                          "fps_network_alone": round(1000 / net, 2), "ratio": round(fps * net / 1000, 3),
                          "ratio_in_run": round(med(r["fps"] * r["stage_ms"]["network"] / 1000 for r in rs), 3),
+                         "cpu_ms_per_frame": round(med(r["cpu_ms_per_frame"] for r in rs), 2),
+                         "network_alone_cpu_ms": round(med(r["network_alone_cpu_ms"] for r in rs), 2),
                          "stage_ms": {s: round(med(r["stage_ms"][s] for r in rs), 2) for s in rs[0]["stage_ms"]},
                          "association_ms": {s: round(med(r["association_ms"][s] for r in rs), 3)
                                             for s in rs[0]["association_ms"]},
@@ -116,8 +123,10 @@ def main(argv: list[str] | None = None) -> int:
              f"at start, {tuple(round(x, 2) for x in payload['load_avg_end'])} at end. Result files "
              f"identical across trees and repeats: {'yes' if identical else 'NO'}.", ""]
     stages = list(next(iter(summary.values()))["stage_ms"])
-    headers = ["tree", "FPS", "network alone FPS", "ratio", "ratio in run", *stages]
+    headers = ["tree", "FPS", "network alone FPS", "ratio", "ratio in run", "CPU ms/frame",
+               "network alone CPU ms", *stages]
     body = [[n, r["fps_end_to_end"], r["fps_network_alone"], r["ratio"], r["ratio_in_run"],
+             r["cpu_ms_per_frame"], r["network_alone_cpu_ms"],
              *[r["stage_ms"].get(s, "–") for s in stages]] for n, r in summary.items()]
     lines += [common.markdown_table(headers, body), ""]
     steps = list(next(iter(summary.values()))["association_ms"])

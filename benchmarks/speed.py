@@ -12,7 +12,10 @@ network thread, head decoding + tracker on the main thread, draw + H.264 encode 
 same detector (same threads) on the same frames' input tensors, one ``session.run`` after the
 other; ``ratio`` = end-to-end FPS / network-alone FPS (the frame loop's cost beyond the
 network), ``ratio_in_run`` = end-to-end FPS / the FPS of the pipeline's own network stage.
-Per-stage times are the pipeline's own mean ms per frame (``decode`` and ``draw``/``encode``
+``cpu_ms_per_frame`` is this process's CPU time per frame end to end, ``network_alone_cpu_ms``
+that of one network run (onnxruntime's thread pool included): on C cores the frame loop can
+never beat (CPU ms per frame) / C, whatever the overlap. Per-stage times are the pipeline's
+own mean ms per frame (``decode`` and ``draw``/``encode``
 overlap the other threads; ``encode`` is the time to hand a frame to the ffmpeg process,
 which encodes in parallel); ``association`` steps are ``Tracker.last_timings``. Every number
 is the median over ``--repeats`` runs after one warm-up frame. Sizes are WIDTHxHEIGHT.
@@ -57,14 +60,16 @@ def make_video(data_dir: Path, frames: int) -> Path:
     return written[0]
 
 
-def network_alone_ms(detector: OnnxDetector, tensors: list) -> float:
-    """Median ms of one ``session.run`` over the given input tensors, one after the other."""
+def network_alone_ms(detector: OnnxDetector, tensors: list) -> tuple[float, float]:
+    """(median wall ms, mean process-CPU ms) of one ``session.run`` over the given input
+    tensors, one after the other (CPU: every thread of the process, onnxruntime's pool too)."""
     times = []
+    c0 = time.process_time()
     for tensor in tensors:
         t0 = time.perf_counter()
         detector.run(tensor)
         times.append(time.perf_counter() - t0)
-    return 1000.0 * statistics.median(times)
+    return 1000.0 * statistics.median(times), 1000.0 * (time.process_time() - c0) / len(tensors)
 
 
 def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: bool, repeats: int,
@@ -74,12 +79,16 @@ def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: boo
     src = open_video(video)
     tensors = [detector.preprocess(img)[0] for _, img in src.frames()]
     detector.run(tensors[0])                              # session warm-up
-    runs, alone, outputs = [], [], []
+    runs, alone, alone_cpu, cpu, outputs = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
-            alone.append(network_alone_ms(detector, tensors))
+            wall_ms, cpu_ms = network_alone_ms(detector, tensors)
+            alone.append(wall_ms)
+            alone_cpu.append(cpu_ms)
+            c0 = time.process_time()
             res = track_sequence(src, detector, TrackerConfig.preset("amot"), Path(tmp),
                                  TrackOptions(save_video=save_video))
+            cpu.append(1000.0 * (time.process_time() - c0) / max(res.frames, 1))
             runs.append(res.to_dict())
             outputs.append(Path(res.outputs[0]).read_bytes())
     med = statistics.median
@@ -93,6 +102,8 @@ def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: boo
             "network_alone_ms": round(net_ms, 2), "network_alone_all_runs": [round(v, 2) for v in alone],
             "fps_network_alone": round(1000.0 / net_ms, 2),
             "ratio": round(fps * net_ms / 1000.0, 3),
+            # process CPU per frame (this process only; the ffmpeg encoder is another one)
+            "cpu_ms_per_frame": round(med(cpu), 2), "network_alone_cpu_ms": round(med(alone_cpu), 2),
             "ratio_in_run": round(fps * stage_net / 1000.0, 3),
             "identical_outputs_across_runs": all(o == outputs[0] for o in outputs),
             "stage_ms": {k: round(med(r["stage_ms"][k] for r in runs), 2) for k in STAGES if k in runs[0]["stage_ms"]},
@@ -122,12 +133,15 @@ def render(payload: dict[str, Any]) -> str:
               f"onnxruntime threads {payload['threads'] or 'default'}, BLAS threads "
               f"{payload['machine']['blas_threads_env']['OPENBLAS_NUM_THREADS'] or 'default'}.", ""]
     headers = ["model", "input (WxH)", "video out", "FPS", "network alone FPS", "ratio",
-               "ratio in run", *STAGES, *[f"assoc:{s}" for s in STEPS]]
+               "ratio in run", "CPU ms/frame", "network alone CPU ms", *STAGES,
+               *[f"assoc:{s}" for s in STEPS]]
     body = []
+    nan = float("nan")
     for r in payload["rows"]:
         body.append([r["model"], f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
-                     f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', float('nan')):.1f}",
-                     f"{r.get('ratio', float('nan')):.2f}", f"{r.get('ratio_in_run', float('nan')):.2f}",
+                     f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', nan):.1f}",
+                     f"{r.get('ratio', nan):.2f}", f"{r.get('ratio_in_run', nan):.2f}",
+                     f"{r.get('cpu_ms_per_frame', nan):.1f}", f"{r.get('network_alone_cpu_ms', nan):.1f}",
                      *[f"{r['stage_ms'][s]:.1f}" if s in r["stage_ms"] else "–" for s in STAGES],
                      *[f"{r['association_ms'][s]:.2f}" for s in STEPS]])
     lines += ["### End-to-end FPS and mean ms per frame per stage", "", common.markdown_table(headers, body), ""]

@@ -26,9 +26,11 @@ fixed summation order, so duplicated columns tie exactly and the lowest index wi
   cells (the 3 x 3 cells around the caller's hint -- where the peak is expected, e.g. a
   track's predicted centre -- else the block with the highest bound); only blocks whose bound
   reaches L - margin, then only their cells whose bound does, can hold the argmax, and those
-  (few) cells are evaluated exactly with the same BLAS product as the dense path. A query
-  whose bound keeps more than ``FALLBACK_FRACTION`` of the blocks goes dense; a map on which
-  every query did is marked so later queries skip the bound.
+  (few) cells, the union over the queries, are evaluated exactly with the same BLAS product as
+  the dense path. A query whose bound keeps too much gets a second lower bound from its best
+  blocks, then goes dense on its own; when no query could be pruned (or the union is more than
+  ``FALLBACK_FRACTION`` of the map) the dense path runs and the map is marked so later
+  queries skip the bound.
 
 No module-level state: a summary belongs to its map (``ReidFrame.derived``), the adaptive
 "stop summarising maps the bound cannot prune" counters belong to a :class:`ResponseEngine`
@@ -148,8 +150,8 @@ def _pruned_argmax(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummary
                    ) -> tuple[NDArray[np.intp], NDArray[np.float32]] | None:
     """Two-level branch and bound (module doc); None when no query could be pruned.
 
-    Queries whose bound keeps too many blocks (or that are not finite) are answered by the
-    dense path on their own.
+    The queries the bound pruned are evaluated exactly on the union of their candidate cells;
+    the others (few, poorly bounded) by the dense path on their own.
     """
     found = candidate_cells(q, x, s, hint_cells)
     if found is None:

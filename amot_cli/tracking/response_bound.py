@@ -19,7 +19,8 @@ from amot_cli.detections import ReidFrame
 
 RANK = 8                   # p, dimension of the per-map subspace of the bound
 BLOCK = 4                  # the coarse bound works on BLOCK x BLOCK blocks of cells
-FALLBACK_FRACTION = 0.25   # a query whose candidate blocks exceed this share -> dense
+FALLBACK_FRACTION = 0.25   # candidate blocks of a query / cells above this share -> dense
+TOP_BLOCKS = 4             # second lower bound of a poorly bounded query: its best blocks
 NORM_TOL = 1e-5            # slack on ||x_k|| <= 1 and on float32 orthonormality of B
 MARGIN = 1e-4              # relative slack of the bound test (float32 rounding)
 _BASIS_RUNS, _BASIS_RUN = 8, 96   # the basis is estimated from 8 runs of 96 cells
@@ -176,15 +177,31 @@ def _seeds(hint_cells: NDArray[np.intp] | None, ub: NDArray[np.float32], map_hw:
     return (ys * w + xs).reshape(len(by), -1)
 
 
+def _block_seed_cells(blocks: NDArray[np.intp], map_hw: tuple[int, int]) -> NDArray[np.intp]:
+    """(..., K) block indices -> (..., K * BLOCK^2) flat cells of each (clipped to the map:
+    edge blocks repeat cells, which is harmless for a lower bound)."""
+    h, w = map_hw
+    by, bx = np.divmod(np.asarray(blocks, np.intp), -(-w // BLOCK))
+    off = np.arange(BLOCK)
+    ys = np.minimum(by[..., None, None] * BLOCK + off[:, None], h - 1)
+    xs = np.minimum(bx[..., None, None] * BLOCK + off[None, :], w - 1)
+    return (ys * w + xs).reshape(*by.shape[:-1], -1)
+
+
 def candidate_cells(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummary,
                     hint_cells: NDArray[np.intp] | None
                     ) -> tuple[NDArray[np.bool_], NDArray[np.intp]] | None:
     """The two-level bound for M queries (M, D) over the map x (D, HW) summarised by ``s``.
 
-    Returns (ok (M,) bool: queries the bound pruned, cells (K,) ascending: every cell that can
-    hold the maximum of an ``ok`` query -- a superset of each one's cells within ``MARGIN``
-    of its maximum), or None when it pruned no query. Queries whose bound keeps more than
-    ``FALLBACK_FRACTION`` of the blocks, or that are not finite, are not ``ok``.
+    Returns (ok (M,) bool: the queries the bound pruned, cells (K,) ascending: every cell that
+    can hold the maximum of an ``ok`` query -- a superset of each one's cells within ``MARGIN``
+    of its maximum), or None when no query is ``ok`` or the cells are more than
+    ``FALLBACK_FRACTION`` of the map (one dense pass is then cheaper than the gather).
+
+    The lower bound of a query is its exact best over the seed cells (hint, else best block);
+    a query whose bound still keeps more than ``FALLBACK_FRACTION`` of the blocks gets a second
+    lower bound from its ``TOP_BLOCKS`` highest-bound blocks, and is not ``ok`` if that does
+    not help either (or it is not finite).
     """
     m = q.shape[0]
     p, nb = s.basis_dp.shape[1], s.block_rows.shape[1]
@@ -199,7 +216,15 @@ def candidate_cells(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummar
     lower = np.einsum("md,dms->ms", q, x[:, seeds]).max(axis=1)   # exact: <= the maximum
     thr = (lower - MARGIN * qn).astype(np.float32)
     keep = ub >= thr[:, None]
-    ok = np.isfinite(thr) & (keep.sum(axis=1) <= FALLBACK_FRACTION * nb)
+    budget = FALLBACK_FRACTION * nb
+    bad = np.flatnonzero(keep.sum(axis=1) > budget)
+    if bad.size and nb > TOP_BLOCKS:                     # a second, better lower bound
+        top = np.argpartition(-ub[bad], TOP_BLOCKS - 1, axis=1)[:, :TOP_BLOCKS]
+        cells2 = _block_seed_cells(top, s.map_hw)
+        lower2 = np.einsum("md,dms->ms", q[bad], x[:, cells2]).max(axis=1)
+        thr[bad] = np.maximum(thr[bad], (lower2 - MARGIN * qn[bad]).astype(np.float32))
+        keep[bad] = ub[bad] >= thr[bad, None]
+    ok = np.isfinite(thr) & (keep.sum(axis=1) <= budget)
     rows = np.flatnonzero(ok)
     if rows.size == 0:
         return None
@@ -207,9 +232,7 @@ def candidate_cells(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummar
     qcell = np.concatenate([qaug[rows, :p], qaug[rows, 2 * p:]], axis=1)          # [b, u]
     cell_ub = qcell @ s.cell_rows[:, cells]
     cells = cells[(cell_ub >= thr[rows, None]).any(axis=0)]
-    if cells.size == 0:                # cannot happen for finite queries; stay exact anyway
-        return None
+    if cells.size == 0 or cells.size > FALLBACK_FRACTION * x.shape[1]:
+        return None                    # (no cell: impossible for finite queries; stay exact)
     s.stats["candidates"] += int(cells.size) * rows.size
     return ok, cells
-
-
