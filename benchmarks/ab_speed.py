@@ -7,9 +7,11 @@ network alone, and whether the result files are byte-identical.
 Each repeat runs every tree once, in turn (A B A B ...), each in a fresh process with that
 tree first on ``sys.path`` (so each uses its own ``amot_cli``), on the same video (default:
 the 1280x720 synthetic ``uav`` clip of ``speed.py``), with ``preset("amot")``, the bundled
-int8 model and ``--threads`` onnxruntime threads. A run times the network alone (one
-``session.run`` after the other on the video's input tensors, median ms) and then
-``track_sequence`` end to end (the ``amot track`` code). Reported: medians over repeats, and
+int8 model and ``--threads`` onnxruntime threads. A run first profiles each stage's CPU time serially
+(decode, pre-process, network -- process CPU, onnxruntime's pool included --, head decoding,
+association, one frame at a time), then times the network alone (one ``session.run`` after
+the other on the video's input tensors, median ms) and ``track_sequence`` end to end (the
+``amot track`` code). Reported: medians over repeats, and
 the ratio of end-to-end FPS to network-alone FPS. The machine may be shared: compare ratios
 and same-run numbers; the load average is recorded. Writes results/ab_speed.json and .md.
 """
@@ -39,7 +41,24 @@ from amot_cli.tracking.config import TrackerConfig
 video, model, threads, save, out = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5] == "1", sys.argv[6]
 det = OnnxDetector(model, threads=threads)
 src = open_video(Path(video))
-tensors = [det.preprocess(img)[0] for _, img in src.frames()]
+# serial per-stage CPU profile, one stage at a time per frame (thread CPU; the network's
+# process CPU includes onnxruntime's pool): comparable across trees whatever the load
+from amot_cli.tracking.tracker import Tracker
+cpu = dict.fromkeys(("decode", "preprocess", "network", "decode_heads", "association"), 0.0)
+tracker, tensors, frames = Tracker(TrackerConfig.preset("amot"), frame_rate=src.fps), [], iter(src.frames())
+while True:
+    c = time.thread_time()
+    try:
+        _, img = next(frames)
+    except StopIteration:
+        break
+    cpu["decode"] += time.thread_time() - c
+    c = time.thread_time(); tensor, lb = det.preprocess(img); cpu["preprocess"] += time.thread_time() - c
+    tensors.append(tensor)
+    c = time.process_time(); out = det.run(tensor); cpu["network"] += time.process_time() - c
+    c = time.thread_time(); dets, reid = det.decode(out, lb, img.shape[:2]); cpu["decode_heads"] += time.thread_time() - c
+    c = time.thread_time(); tracker.update(dets, reid, img.shape[:2]); cpu["association"] += time.thread_time() - c
+stage_cpu = {k: 1000 * v / len(tensors) for k, v in cpu.items()}
 det.run(tensors[0])
 times = []
 c0 = time.process_time()
@@ -48,10 +67,11 @@ for t in tensors:
 net_cpu = 1000 * (time.process_time() - c0) / len(tensors)
 c0 = time.process_time()
 res = track_sequence(src, det, TrackerConfig.preset("amot"), Path(out), TrackOptions(save_video=save))
-cpu = 1000 * (time.process_time() - c0) / res.frames
+cpu_frame = 1000 * (time.process_time() - c0) / res.frames
 d = res.to_dict()
 print(json.dumps({"network_alone_ms": 1000 * statistics.median(times), "fps": d["fps_end_to_end"],
-                  "network_alone_cpu_ms": net_cpu, "cpu_ms_per_frame": cpu,
+                  "network_alone_cpu_ms": net_cpu, "cpu_ms_per_frame": cpu_frame,
+                  "stage_cpu_ms": stage_cpu,
                   "stage_ms": d["stage_ms"], "association_ms": d["association_ms"],
                   "frames": d["frames"], "result": res.outputs[0]}))
 """
@@ -110,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
                          "stage_ms": {s: round(med(r["stage_ms"][s] for r in rs), 2) for s in rs[0]["stage_ms"]},
                          "association_ms": {s: round(med(r["association_ms"][s] for r in rs), 3)
                                             for s in rs[0]["association_ms"]},
+                         "stage_cpu_ms": {s: round(med(r["stage_cpu_ms"][s] for r in rs), 2)
+                                          for s in rs[0]["stage_cpu_ms"]},
                          "fps_all_runs": [r["fps"] for r in rs]}
     payload = {"benchmark": "ab_speed", "command": common.command_line(), "video": str(video),
                "trees": trees, "threads": args.threads, "save_video": args.save_video,
@@ -129,6 +151,12 @@ def main(argv: list[str] | None = None) -> int:
              r["cpu_ms_per_frame"], r["network_alone_cpu_ms"],
              *[r["stage_ms"].get(s, "–") for s in stages]] for n, r in summary.items()]
     lines += [common.markdown_table(headers, body), ""]
+    cpu_stages = list(next(iter(summary.values()))["stage_cpu_ms"])
+    lines += ["Serial CPU ms per frame and stage (each stage alone, one frame at a time):", "",
+              common.markdown_table(["tree", *cpu_stages, "sum"],
+                                    [[n, *[r["stage_cpu_ms"][s] for s in cpu_stages],
+                                      round(sum(r["stage_cpu_ms"].values()), 2)]
+                                     for n, r in summary.items()]), ""]
     steps = list(next(iter(summary.values()))["association_ms"])
     lines += [common.markdown_table(["tree", *[f"assoc:{s}" for s in steps]],
                                     [[n, *[r["association_ms"][s] for s in steps]] for n, r in summary.items()]), ""]

@@ -256,17 +256,22 @@ def _markdown(meta: dict, rows: list[dict], real: list[dict]) -> str:
              f"- D = {meta['dim']}, detections = tracks, preset amot, medians over {meta['frames']} "
              f"frames; maps: structured synthetic (smooth rank-6 background + 2x2 object blobs, "
              f"see `World`), not a network's",
-             "- `dense`: full (M x D) @ (D x HW) product + argmax (the previous path); `pruned`: "
-             f"the default path (exact per-cell rank-{meta['rank']} bound, candidates evaluated "
-             "exactly, dense fallback); both interleaved frame by frame in one process", "",
-             "Step columns: share of total time (median ms in brackets).", "",
-             "| BLAS | map | method | tracks | median ms | p90 ms | " + " | ".join(STEPS) + " |",
-             "|---:|---|---|---:|---:|---:|" + "---:|" * len(STEPS)]
+             "- `dense`: full (M x D) @ (D x HW) product + argmax; `pruned`: the default path "
+             f"(``response_method=\"auto\"``: exact two-level rank-{meta['rank']} bound -- blocks, then "
+             "cells -- seeded by the tracker's hints, candidates evaluated exactly, dense fallback); "
+             "both interleaved frame by frame in one process; `frames differing`: frames on which the "
+             "two trackers' outputs differed (must be 0)", "",
+             "Step columns: share of total time (median ms in brackets). `CPU ms`: this thread's "
+             "CPU time (a loaded machine inflates wall time far more).", "",
+             "| BLAS | map | method | tracks | median ms | CPU ms | p90 ms | frames differing | "
+             + " | ".join(STEPS) + " |",
+             "|---:|---|---|---:|---:|---:|---:|---:|" + "---:|" * len(STEPS)]
     for r in rows:
         shares = " | ".join(f"{100 * r['steps_share'][s]:.0f}% ({r['steps_median_ms'][s]:.2f})"
                             for s in STEPS)
         lines.append(f"| {r['blas_threads']} | {r['map_hw'][0]}x{r['map_hw'][1]} | {r['method']} | "
-                     f"{r['tracks']} | {r['median_ms']:.2f} | {r['p90_ms']:.2f} | {shares} |")
+                     f"{r['tracks']} | {r['median_ms']:.2f} | {r.get('cpu_median_ms', float('nan')):.2f} | "
+                     f"{r['p90_ms']:.2f} | {r.get('frames_with_different_outputs', '-')} | {shares} |")
     pairs = {}
     for r in rows:
         pairs.setdefault((r["blas_threads"], tuple(r["map_hw"]), r["tracks"]), {})[r["method"]] = r
