@@ -55,8 +55,8 @@ while True:
     cpu["decode"] += time.thread_time() - c
     c = time.thread_time(); tensor, lb = det.preprocess(img); cpu["preprocess"] += time.thread_time() - c
     tensors.append(tensor)
-    c = time.process_time(); out = det.run(tensor); cpu["network"] += time.process_time() - c
-    c = time.thread_time(); dets, reid = det.decode(out, lb, img.shape[:2]); cpu["decode_heads"] += time.thread_time() - c
+    c = time.process_time(); heads = det.run(tensor); cpu["network"] += time.process_time() - c
+    c = time.thread_time(); dets, reid = det.decode(heads, lb, img.shape[:2]); cpu["decode_heads"] += time.thread_time() - c
     c = time.thread_time(); tracker.update(dets, reid, img.shape[:2]); cpu["association"] += time.thread_time() - c
 stage_cpu = {k: 1000 * v / len(tensors) for k, v in cpu.items()}
 det.run(tensors[0])
@@ -82,7 +82,9 @@ def run_tree(tree: Path, video: Path, model: Path, threads: int, save: bool, out
            "PYTHONPATH": str(tree)}
     proc = subprocess.run([sys.executable, "-c", CHILD, str(tree), str(video), str(model),
                            str(threads), "1" if save else "0", str(out)],
-                          capture_output=True, text=True, env=env, check=True)
+                          capture_output=True, text=True, env=env)
+    if proc.returncode:
+        raise SystemExit(f"{tree}: the timing run failed:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
