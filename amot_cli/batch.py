@@ -6,10 +6,8 @@ source is recorded and the batch goes on; the caller reports failures at the end
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import datetime as dt
 import json
-import multiprocessing as mp
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,8 +17,9 @@ from amot_cli.detect.onnx_model import OnnxDetector
 from amot_cli.errors import AmotError
 from amot_cli.io.mot_text import atomic_write_text
 from amot_cli.io.sources import FrameSource
-from amot_cli.pipeline import SequenceResult, TrackOptions, track_sequence
-from amot_cli.progress import ProgressLine
+from amot_cli.pipeline import SequenceResult, TrackOptions
+from amot_cli.runners import BatchJob, Runner
+from amot_cli.runners.local import LocalRunner
 from amot_cli.tracking.config import TrackerConfig
 
 
@@ -97,14 +96,15 @@ class Summary:
 
     def complete(self, source: FrameSource, out_dir: Path, opts: TrackOptions) -> bool:
         entry = self.sequences.get(source.name)
-        if not entry or entry.get("status") != "ok":
+        if source.live or not entry or entry.get("status") != "ok":  # a stream is never complete
             return False
         need = [out_dir / f"{source.name}.txt"] + ([out_dir / f"{source.name}.mp4"] if opts.save_video else [])
         return all(p.is_file() for p in need)
 
-    def record(self, result: SequenceResult | None = None, failure: tuple[str, str] | None = None) -> None:
+    def record(self, result: SequenceResult | None = None, notes: dict | None = None,
+               failure: tuple[str, str] | None = None) -> None:
         if result is not None:
-            self.sequences[result.name] = result.to_dict()
+            self.sequences[result.name] = {**result.to_dict(), **(notes or {})}
         if failure is not None:
             self.failures.append({"source": failure[0], "error": failure[1]})
         data = {**self.head, "sequences": sorted(self.sequences.values(), key=lambda s: s["name"]),
@@ -112,23 +112,11 @@ class Summary:
         atomic_write_text(self.path, json.dumps(data, indent=2, default=str) + "\n")
 
 
-def _worker(spec: DetectorSpec, config: dict, source: FrameSource, out_dir: str, opts: TrackOptions):
-    """Process-pool entry: returns (result, None) or (None, reason)."""
-    try:
-        det = spec.build()
-        return track_sequence(source, det, TrackerConfig.from_dict(config), Path(out_dir), opts), None
-    except AmotError as exc:
-        return None, str(exc)
-    except KeyboardInterrupt:
-        return None, "interrupted"
-    except Exception as exc:  # noqa: BLE001 - one broken source must not end the batch
-        return None, f"{type(exc).__name__}: {exc}"
-
-
 def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDetector, config: TrackerConfig,
               out_dir: Path, opts: TrackOptions, workers: int = 1, resume: bool = False,
-              quiet: bool = False, echo=print) -> BatchResult:
-    """Track every source; returns what happened to each (failures do not raise)."""
+              quiet: bool = False, echo=print, runner: Runner | None = None) -> BatchResult:
+    """Track every source with ``runner`` (default: :class:`LocalRunner` with ``workers``);
+    returns what happened to each (failures do not raise)."""
     summary = Summary(out_dir, spec, detector, config, opts, resume)
     batch = BatchResult()
     todo = []
@@ -140,62 +128,32 @@ def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDete
     if batch.skipped and not quiet:
         echo(f"resume: skipping {len(batch.skipped)} complete sequence(s)")
 
-    def done(src: FrameSource, res: SequenceResult | None, reason: str | None, k: int) -> None:
+    finished = [0]
+
+    def done(src: FrameSource, res: SequenceResult | None, reason: str | None, notes: dict) -> None:
+        if reason == "interrupted":  # stopped by a signal: recorded, not a failure of the source
+            summary.record(failure=(src.location, reason))
+            return
+        finished[0] += 1
+        k = finished[0]
         if res is not None:
             batch.results.append(res)
-            summary.record(res)
-            if res.status != "ok":
-                batch.failures.append((str(src.path), res.error or res.status))
+            summary.record(res, notes)
+            if res.status not in ("ok", "stopped"):
+                batch.failures.append((src.location, res.error or res.status))
             if not quiet:
                 fps = res.frames / res.wall_s if res.wall_s else 0.0
                 note = f"  [{res.status}: {res.error}]" if res.status != "ok" else ""
                 echo(f"[{k}/{len(todo)}] {res.name}: {res.frames} frames, {res.tracks} tracks, "
                      f"{fps:.1f} fps -> {res.outputs[0]}{note}")
         else:
-            batch.failures.append((str(src.path), reason or "failed"))
-            summary.record(failure=(str(src.path), reason or "failed"))
+            batch.failures.append((src.location, reason or "failed"))
+            summary.record(failure=(src.location, reason or "failed"))
             if not quiet:
                 echo(f"[{k}/{len(todo)}] {src.name}: FAILED: {reason}")
 
-    if workers > 1 and len(todo) > 1:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = {pool.submit(_worker, spec, config.to_dict(), s, str(out_dir), opts): s for s in todo}
-            try:
-                for k, fut in enumerate(cf.as_completed(futures), 1):
-                    res, reason = fut.result()
-                    done(futures[fut], res, reason, k)
-            except KeyboardInterrupt:
-                batch.interrupted = True
-                pool.shutdown(wait=True, cancel_futures=True)
-        return batch
-
-    def frames_of(src: FrameSource) -> int | None:
-        if src.num_frames is None:
-            return None
-        n = -(-src.num_frames // opts.frame_stride)
-        return min(n, opts.max_frames) if opts.max_frames else n
-
-    bar = ProgressLine(enabled=not quiet)
-    batch_total = sum(frames_of(s) or 0 for s in todo) if len(todo) > 1 else 0
-    batch_done = 0
-    for k, src in enumerate(todo, 1):
-        total = frames_of(src)
-        bar.start(f"[{k}/{len(todo)}] {src.name}", total, batch_done, batch_total)
-        batch_done += total or 0
-        try:
-            res = track_sequence(src, detector, config, out_dir, opts, progress=bar.update)
-            bar.end()
-            done(src, res, None, k)
-        except KeyboardInterrupt:
-            bar.end()
-            batch.interrupted = True
-            summary.record(failure=(str(src.path), "interrupted"))
-            break
-        except AmotError as exc:
-            bar.end()
-            done(src, None, str(exc), k)
-        except Exception as exc:  # noqa: BLE001 - keep going past one broken source
-            bar.end()
-            done(src, None, f"{type(exc).__name__}: {exc}", k)
+    runner = runner or LocalRunner(workers)
+    summary.head["runner"] = runner.describe()
+    job = BatchJob(spec, detector, config, out_dir, opts, quiet, echo)
+    batch.interrupted = runner.run(job, todo, done)
     return batch

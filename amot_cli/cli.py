@@ -14,6 +14,7 @@ import click
 
 from amot_cli import __version__
 from amot_cli.errors import AmotError
+from amot_cli.signals import exit_code, signal_name, stop_on_signals
 
 # command name -> (module under amot_cli.commands, attribute, one-line help)
 _COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -70,10 +71,11 @@ def main(argv: list[str] | None = None) -> None:
         os.environ.setdefault(var, "1")
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
     try:
-        cli.main(args=argv, prog_name="amot", standalone_mode=False)
+        with stop_on_signals():  # SIGTERM and SIGHUP stop as cleanly as Ctrl-C
+            cli.main(args=argv, prog_name="amot", standalone_mode=False)
     except click.exceptions.Abort:
-        click.echo("amot: interrupted", err=True)
-        sys.exit(130)
+        click.echo(f"amot: interrupted ({signal_name()})", err=True)
+        sys.exit(exit_code())
     except click.ClickException as exc:
         exc.show()
         sys.exit(exc.exit_code)
@@ -85,5 +87,5 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(f"amot: error: {exc}", err=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
-        click.echo("amot: interrupted", err=True)
-        sys.exit(130)
+        click.echo(f"amot: interrupted ({signal_name()})", err=True)
+        sys.exit(exit_code())

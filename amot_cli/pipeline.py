@@ -20,9 +20,11 @@ import numpy as np
 from amot_cli.detect.onnx_model import OnnxDetector
 from amot_cli.errors import AmotError
 from amot_cli.io.draw import Annotator
+from amot_cli.io.frame_sink import FrameSink
 from amot_cli.io.mot_text import MotTable, write_mot, write_visdrone
 from amot_cli.io.sources import FrameReadError, FrameSource
 from amot_cli.io.video_writer import H264Writer
+from amot_cli.signals import signal_name
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.tracker import Tracker
 
@@ -40,6 +42,7 @@ class TrackOptions:
     max_frames: int | None = None
     tail_len: int = 20
     crf: int = 23
+    jsonl: str | None = None    # append one JSON object per tracked frame here ("-": stdout)
 
 
 @dataclass
@@ -50,6 +53,7 @@ class SequenceResult:
     source: str
     kind: str
     status: str = "ok"                 # ok | partial (source broke mid-way) | failed | interrupted
+    #                                    | stopped (a live source ended by a stop signal)
     error: str | None = None
     broke_at_frame: int | None = None
     frames: int = 0
@@ -60,6 +64,7 @@ class SequenceResult:
     outputs: list[str] = field(default_factory=list)
     tracked_frames: list[int] = field(default_factory=list)
     rows: MotTable | None = None
+    source_stats: dict = field(default_factory=dict)  # FrameSource.stats(): a stream's drops
 
     def to_dict(self) -> dict:
         fps = {k: round(1000.0 / v, 1) for k, v in self.stage_ms.items() if v > 0}
@@ -69,7 +74,7 @@ class SequenceResult:
                 "fps_end_to_end": round(self.frames / self.wall_s, 2) if self.wall_s > 0 else None,
                 "stage_ms": {k: round(v, 3) for k, v in self.stage_ms.items()}, "stage_fps": fps,
                 "association_ms": {k: round(v, 3) for k, v in self.association_ms.items()},
-                "outputs": self.outputs}
+                "outputs": self.outputs, **({"source_stats": self.source_stats} if self.source_stats else {})}
 
 
 class _Reader(threading.Thread):
@@ -80,7 +85,7 @@ class _Reader(threading.Thread):
                  prepare: Callable[[np.ndarray], tuple]) -> None:
         super().__init__(daemon=True, name=f"decode-{source.name}")
         self.source, self.opts, self.stop, self.prepare = source, opts, stop, prepare
-        self.out: queue.Queue = queue.Queue(maxsize=6)
+        self.out: queue.Queue = queue.Queue(maxsize=source.read_ahead)
 
     def _put(self, item: object) -> bool:
         while not self.stop.is_set():
@@ -165,8 +170,9 @@ def _rows(frames: list[np.ndarray], ids: list[np.ndarray], boxes: list[np.ndarra
 def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerConfig, out_dir: Path,
                    opts: TrackOptions, progress: Callable[[int, float], None] | None = None) -> SequenceResult:
     """Track ``source`` into ``out_dir``/<name>.txt (+ .mp4). KeyboardInterrupt propagates after
-    removing partial outputs."""
-    res = SequenceResult(source.name, str(source.path), source.kind)
+    removing partial outputs, except for a live source, whose outputs are finished and kept
+    (status "stopped"): a stream is ended by stopping it."""
+    res = SequenceResult(source.name, source.location, source.kind)
     tracker = Tracker(config, frame_rate=source.fps / opts.frame_stride)
     stop = threading.Event()
     reader = _Reader(source, opts, stop, detector.preprocess)
@@ -178,7 +184,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
     reader.start()
     if writer is not None:
         writer.start()
-    keep = False
+    sink = FrameSink.open(source, out_dir, opts)
     try:
         while True:
             item = reader.out.get()
@@ -191,6 +197,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
                 raise item
             number, image, (tensor, lb), decode_s, preprocess_s = item
             if writer is not None and res.frames == 0:
+                writer.video.fps = source.fps / opts.frame_stride  # a stream knows it once opened
                 writer.video.open(image.shape[1], image.shape[0])  # fork ffmpeg outside BLAS calls
             t1 = time.perf_counter()
             outputs = detector.run(tensor)
@@ -212,19 +219,27 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
             res.tracked_frames.append(number)
             if writer is not None:
                 writer.inbox.put((image, tracked, number))
+            if sink is not None:
+                sink.frame(number, tracked)
             if progress is not None:
                 progress(res.frames, time.perf_counter() - t_start)
         if res.frames == 0:
-            raise AmotError(res.error or f"{source.path}: no frame could be read")
-        keep = True
-    except BaseException:
-        stop.set()
-        if writer is not None:
-            writer.finish(keep=False)
-        raise
+            raise AmotError(res.error or f"{source.location}: no frame could be read")
+    except BaseException as exc:
+        if not (source.live and isinstance(exc, KeyboardInterrupt) and res.frames > 0):
+            stop.set()
+            if writer is not None:
+                writer.finish(keep=False)
+            raise
+        # a stream ends when the user stops it: keep what was tracked, finish the video
+        res.status, res.error = "stopped", f"stopped by {signal_name()}"
+        n = min(len(c) for c in cols)  # the signal may have come between two appends
+        cols = tuple(c[:n] for c in cols)  # type: ignore[assignment]
     finally:
         stop.set()
         reader.join(timeout=5)
+        if sink is not None:
+            sink.close()
     if writer is not None:
         writer.finish(keep=True)
         totals["draw"], totals["encode"] = writer.draw_s, writer.encode_s
@@ -239,4 +254,5 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
     stages = STAGES if writer is not None else STAGES[:5]
     res.stage_ms = {k: 1000.0 * totals[k] / res.frames for k in stages}
     res.association_ms = {k: 1000.0 * v / res.frames for k, v in assoc.items()}
+    res.source_stats = source.stats()
     return res

@@ -5,6 +5,11 @@ import sys
 import time
 
 
+def format_eta(seconds: float) -> str:
+    """``m:ss`` (minutes may exceed 59)."""
+    return f"{int(seconds // 60)}:{int(seconds % 60):02d}"
+
+
 class ProgressLine:
     """Redraws ``[k/n] name |#####     | done/total  fps  ETA`` at most every ``interval_s``."""
 
@@ -27,17 +32,24 @@ class ProgressLine:
         now = time.monotonic()
         if now - self._last < self.interval_s and (self.total is None or done < self.total):
             return
-        self._last = now
         fps = done / elapsed_s if elapsed_s > 0 else 0.0
         if self.total:
             frac = min(1.0, done / self.total)
             bar = "#" * int(frac * 24) + " " * (24 - int(frac * 24))
             eta = (self.total - done) / fps if fps > 0 else 0.0
-            text = f"{self.prefix} |{bar}| {done}/{self.total} {fps:5.1f} fps ETA {int(eta // 60)}:{int(eta % 60):02d}"
+            text = f"{self.prefix} |{bar}| {done}/{self.total} {fps:5.1f} fps ETA {format_eta(eta)}"
         else:
             text = f"{self.prefix} {done} frames {fps:5.1f} fps"
         if self.batch_total:
             text += f" | batch {min(100, 100 * (self.batch_done + done) // self.batch_total)}%"
+        self.show(text, force=True)
+
+    def show(self, text: str, force: bool = False) -> None:
+        """Redraw the line as ``text`` (at most every ``interval_s`` unless ``force``)."""
+        now = time.monotonic()
+        if not self.enabled or (not force and now - self._last < self.interval_s):
+            return
+        self._last = now
         self.stream.write("\r" + text[:160] + "\033[K")
         self.stream.flush()
 

@@ -10,7 +10,13 @@ from amot_cli.errors import AmotError
 
 
 class Interrupted(AmotError):
-    exit_code = 130
+    """Stopped by Ctrl-C, SIGTERM or SIGHUP: exit status 128 + the signal number."""
+
+    def __init__(self, message: str) -> None:
+        from amot_cli.signals import exit_code
+
+        super().__init__(message)
+        self.exit_code = exit_code()
 
 
 def _tracker_config(config_file: str | None, preset: str, no_amc: bool, no_mtc: bool, conf: float | None):
@@ -52,6 +58,19 @@ def _evaluate(results, sources, echo) -> None:
         echo(format_table(evaluate_tables(tables, fmt=fmt)))
 
 
+def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
+    """The Ray runner, connected (a one-line error if Ray or the cluster is missing)."""
+    if workers > 1:
+        raise AmotError("--workers and --ray exclude each other: Ray runs one task per sequence on the cluster")
+    if live or jsonl:
+        raise AmotError("live sources and --jsonl follow frames as they are tracked; run them without --ray")
+    from amot_cli.runners.ray_runner import RayRunner
+
+    runner = RayRunner(address)
+    runner.connect()
+    return runner
+
+
 @click.command("track")
 @click.argument("sources", nargs=-1, required=True)
 @click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False), default=None,
@@ -81,25 +100,40 @@ def _evaluate(results, sources, echo) -> None:
 @click.option("--overwrite", is_flag=True, help="Write into an existing output folder.")
 @click.option("--resume", is_flag=True, help="Skip sequences already complete in the output folder.")
 @click.option("--quiet", is_flag=True, help="No progress output (CI).")
+@click.option("--ray", "ray_address", is_flag=False, flag_value="auto", default=None, metavar="[auto|ADDRESS]",
+              help="Run one Ray task per sequence on an existing Ray cluster (needs amot[ray]).")
+@click.option("--jsonl", type=click.Path(dir_okay=False, allow_dash=True), default=None,
+              help="Write one JSON object per tracked frame to this file ('-': standard output).")
+@click.option("--reconnect", type=click.IntRange(0), default=0, show_default=True,
+              help="Live sources: reopen a dropped stream up to N times, with back-off.")
 def track(sources, out_dir, model, conf, input_size, classes, tracker_config, preset, no_amc, no_mtc,
           frame_stride, max_frames, providers, threads, workers, fmt, save_video, do_eval, overwrite, resume,
-          quiet) -> None:
+          quiet, ray_address, jsonl, reconnect) -> None:
     """Track objects in SOURCES: video files, image folders, MOTChallenge or VisDrone sequences,
-    or folders / glob patterns of any of these (batch)."""
+    folders / glob patterns of any of these (batch), live streams (rtsp://, http(s)://, udp://,
+    tcp://, ...) and cameras (/dev/videoN, camera:N)."""
     from amot_cli.batch import DetectorSpec, ensure_writable, latest_run_dir, next_run_dir, run_batch
     from amot_cli.detect.onnx_model import parse_hw
+    from amot_cli.io.frame_sink import open_jsonl
     from amot_cli.io.sources import discover_sources
+    from amot_cli.io.streams import StreamOptions, split_inputs, unique_stream_names
     from amot_cli.pipeline import TrackOptions
 
-    echo = (lambda *a, **k: None) if quiet else click.echo
+    to_stderr = jsonl == "-"  # standard output carries the JSON lines
+    echo = (lambda *a, **k: None) if quiet else (lambda *a, **k: click.echo(*a, err=to_stderr, **k))
     config = _tracker_config(tracker_config, preset, no_amc, no_mtc, conf)
     cores = os.cpu_count() or 1
     spec = DetectorSpec(model=model, providers=providers.split(",") if providers else None,
-                        threads=threads or max(1, cores // workers),
+                        threads=threads or (1 if ray_address else max(1, cores // workers)),
                         input_hw=parse_hw(input_size) if input_size else None,
                         class_names=[c.strip() for c in classes.split(",")] if classes else None)
     detector = spec.build()
-    found, failures = discover_sources(list(sources))
+    streams, paths, failures = split_inputs(list(sources), StreamOptions(reconnect=reconnect))
+    found, more = discover_sources(paths) if paths else ([], [])
+    failures += more
+    unique_stream_names(streams, {s.name for s in found})
+    found += streams
+    runner = _ray_runner(ray_address, workers, bool(streams), jsonl) if ray_address else None
     if not found and failures:
         if len(failures) == 1:
             raise AmotError(failures[0][1])
@@ -114,18 +148,23 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     else:
         out = next_run_dir(root)
     ensure_writable(out)
-    opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames)
+    if jsonl:
+        open_jsonl(jsonl, truncate=True).flush()  # a file starts empty; sequences append to it
+    opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames,
+                        jsonl=jsonl)
     echo(f"tracking {len(found)} source(s) with {detector.path.name} "
          f"({detector.input_hw[0]}x{detector.input_hw[1]}) -> {out}")
     batch = run_batch(found, spec, detector, config, out, opts, workers=workers, resume=resume,
-                      quiet=quiet, echo=echo)
+                      quiet=quiet, echo=echo, runner=runner)
     if do_eval and batch.results:
         _evaluate(batch.results, found, click.echo)
     attempted = len(found) + len(failures)
     failures = failures + batch.failures
     if batch.interrupted:
-        raise Interrupted(f"interrupted: {len(batch.results)} sequence(s) complete in {out}; "
-                          "rerun with --resume to continue")
+        from amot_cli.signals import signal_name
+
+        raise Interrupted(f"interrupted ({signal_name()}): {len(batch.results)} sequence(s) complete in {out}"
+                          + ("" if streams and len(found) == 1 else "; rerun with --resume to continue"))
     if failures:
         for src, reason in failures:
             click.echo(f"amot: failed: {src}: {reason}", err=True)

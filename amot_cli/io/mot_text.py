@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from amot_cli.errors import InputFormatError
 
 __all__ = ["MotTable", "read_mot", "write_mot", "read_visdrone", "write_visdrone",
-           "atomic_write_text"]
+           "atomic_write_text", "format_result_rows"]
 
 
 @dataclass
@@ -246,6 +246,13 @@ def _format_rows(table: MotTable, tail: str) -> str:
             f"{_num(w, 2)},{_num(h, 2)},{float(table.scores[i]):.4g},{int(table.classes[i])}{end}"
         )
     return "\n".join(lines) + ("\n" if lines else "")
+
+
+def format_result_rows(table: MotTable) -> str:
+    """The text :func:`write_mot` (``kind="result"``) and :func:`write_visdrone` write for ``table``
+    (the two result layouts are the same ten columns), so rows written frame by frame add up to
+    the same file."""
+    return _format_rows(table, ",-1,-1")
 
 
 def write_mot(path: str | os.PathLike[str], table: MotTable, kind: str = "result") -> None:

@@ -30,7 +30,7 @@ import re
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import ClassVar, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -124,6 +124,22 @@ class FrameSource:
     gt_path: Path | None = None
     gt_format: str | None = None  # "mot" | "visdrone" | None
     images: tuple[Path, ...] = ()
+
+    live: ClassVar[bool] = False    # a live stream (amot_cli.io.streams): no end to wait for
+    read_ahead: ClassVar[int] = 6   # frames the pipeline may decode ahead of the tracker
+
+    @property
+    def location(self) -> str:
+        """Where the frames come from, as the user named it (a path, or a stream URL)."""
+        return str(self.path)
+
+    def stats(self) -> dict:
+        """Source counters for summary.json (a stream's dropped frames, reconnects); {} here."""
+        return {}
+
+    def frame_time(self, frame_no: int) -> float | None:
+        """Unix time at which a live source captured ``frame_no``; None for files."""
+        return None
 
     def frames(self, max_frames: int | None = None, stride: int = 1
                ) -> Iterator[tuple[int, NDArray[np.uint8]]]:

@@ -1,0 +1,83 @@
+"""SIGINT, SIGTERM and SIGHUP all stop ``amot`` the way Ctrl-C does.
+
+Python turns SIGINT into :class:`KeyboardInterrupt`, but SIGTERM (what ``kill PID``, schedulers
+and container runtimes send) and SIGHUP (a closed terminal) kill the interpreter outright: no
+``finally`` runs, hidden ``.partial`` files stay behind, no ``summary.json`` is written and the
+exit status is the shell's 128 + signal. :func:`stop_on_signals` installs one handler for the
+three signals that raises :class:`Stopped` (a ``KeyboardInterrupt``), so every clean-up path
+written for Ctrl-C runs for all of them. The exit status is then ``128 + signal number``
+(130 SIGINT, 143 SIGTERM, 129 SIGHUP), the convention shells and schedulers read.
+
+The first signal raises; further ones during the clean stop are recorded and ignored, so a
+second Ctrl-C cannot cut a clean-up in half (SIGKILL still ends the process at once).
+"""
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from types import FrameType
+
+SIGNALS: tuple[signal.Signals, ...] = tuple(
+    s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
+
+_received: list[int] = []
+
+
+class Stopped(KeyboardInterrupt):
+    """Raised in the main thread by the first SIGINT / SIGTERM / SIGHUP; ``signum`` tells which."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def received() -> int | None:
+    """The number of the first stop signal received since :func:`stop_on_signals` began, or None."""
+    return _received[0] if _received else None
+
+
+def exit_code(default_signum: int = signal.SIGINT) -> int:
+    """``128 + signal``: of the signal received, else of ``default_signum`` (a plain
+    KeyboardInterrupt counts as SIGINT)."""
+    return 128 + int(received() or default_signum)
+
+
+def signal_name(default_signum: int = signal.SIGINT) -> str:
+    return signal.Signals(received() or default_signum).name
+
+
+def _handler(signum: int, frame: FrameType | None) -> None:
+    _received.append(signum)
+    if len(_received) == 1:
+        raise Stopped(signum)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """Within the block, SIGINT/SIGTERM/SIGHUP raise :class:`Stopped` once; previous handlers
+    are restored afterwards. Outside the main thread (where handlers cannot be set) it does
+    nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in SIGNALS}
+    _received.clear()
+    for s in SIGNALS:
+        signal.signal(s, _handler)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def worker_init() -> None:
+    """Initializer of a process-pool worker: ignore the terminal's SIGINT (the parent decides)
+    and stop cleanly on the SIGTERM the parent sends."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _received.clear()
+    for s in SIGNALS:
+        if s != signal.SIGINT:
+            signal.signal(s, _handler)
