@@ -24,7 +24,7 @@ from amot_cli.io.frame_sink import FrameSink
 from amot_cli.io.mot_text import MotTable, write_mot, write_visdrone
 from amot_cli.io.sources import FrameReadError, FrameSource
 from amot_cli.io.video_writer import H264Writer
-from amot_cli.signals import signal_name
+from amot_cli.signals import raise_if_stopped, signal_name
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.tracker import Tracker
 
@@ -187,6 +187,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
     sink = FrameSink.open(source, out_dir, opts)
     try:
         while True:
+            raise_if_stopped()
             item = reader.out.get()
             if item is _END:
                 break

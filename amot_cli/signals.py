@@ -38,6 +38,13 @@ def received() -> int | None:
     return _received[0] if _received else None
 
 
+def raise_if_stopped() -> None:
+    """Raise :class:`Stopped` if a stop signal has been received: called once per frame, so a
+    stop still happens when library code swallowed the exception raised by the handler."""
+    if _received:
+        raise Stopped(_received[0])
+
+
 def exit_code(default_signum: int = signal.SIGINT) -> int:
     """``128 + signal``: of the signal received, else of ``default_signum`` (a plain
     KeyboardInterrupt counts as SIGINT)."""
@@ -74,10 +81,7 @@ def stop_on_signals() -> Iterator[None]:
 
 
 def worker_init() -> None:
-    """Initializer of a process-pool worker: ignore the terminal's SIGINT (the parent decides)
-    and stop cleanly on the SIGTERM the parent sends."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _received.clear()
+    """Initializer of a process-pool worker: ignore stop signals while idle (the pool shuts it
+    down); a task wraps its work in :func:`stop_on_signals` to stop on the parent's SIGTERM."""
     for s in SIGNALS:
-        if s != signal.SIGINT:
-            signal.signal(s, _handler)
+        signal.signal(s, signal.SIG_IGN)

@@ -1,9 +1,9 @@
 """Run a batch on this machine: one sequence after another, or ``workers`` spawned processes.
 
 A stop signal (Ctrl-C, SIGTERM, SIGHUP) ends the batch the same way in both: the running
-sequences remove their partial outputs and report "interrupted", nothing new starts. Pool
-workers ignore the terminal's SIGINT; the parent sends them SIGTERM, which they handle
-like Ctrl-C (:func:`amot_cli.signals.worker_init`), so every child cleans up exactly once.
+sequences remove their partial outputs and report "interrupted", nothing new starts. The
+parent forwards SIGTERM to its pool workers; a worker stops on the first signal while it
+tracks a sequence and ignores signals while idle (:func:`amot_cli.signals.worker_init`).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from amot_cli.io.sources import FrameSource
 from amot_cli.pipeline import SequenceResult, TrackOptions
 from amot_cli.progress import ProgressLine
 from amot_cli.runners import BatchJob, DoneFn, frames_to_track, track_one
-from amot_cli.signals import worker_init
+from amot_cli.signals import stop_on_signals, worker_init
 from amot_cli.tracking.config import TrackerConfig
 
 if TYPE_CHECKING:
@@ -30,7 +30,8 @@ def _pool_task(spec: DetectorSpec, config: dict, source: FrameSource, out_dir: s
                ) -> tuple[SequenceResult | None, str | None]:
     """Process-pool entry: ``(result, None)`` or ``(None, reason)``."""
     try:
-        return track_one(source, spec.build(), TrackerConfig.from_dict(config), Path(out_dir), opts)
+        with stop_on_signals():  # only while a task runs: an idle worker is shut down by the pool
+            return track_one(source, spec.build(), TrackerConfig.from_dict(config), Path(out_dir), opts)
     except KeyboardInterrupt:
         return None, "interrupted"
     except Exception as exc:  # noqa: BLE001 - building the detector failed in the child
@@ -78,15 +79,16 @@ class LocalRunner:
                                       initializer=worker_init)
         futures = {pool.submit(_pool_task, job.spec, job.config.to_dict(), s, str(job.out_dir), job.opts): s
                    for s in todo}
-        interrupted = False
+        reported: set[cf.Future] = set()
         try:
             for fut in cf.as_completed(futures):
+                reported.add(fut)
                 res, reason = fut.result()
                 done(futures[fut], res, reason, {})
                 if res is not None and res.status == "stopped":
                     raise KeyboardInterrupt
+            return False
         except KeyboardInterrupt:
-            interrupted = True
             for fut in futures:
                 fut.cancel()
             for pid in list(getattr(pool, "_processes", None) or {}):  # running children stop cleanly
@@ -94,6 +96,13 @@ class LocalRunner:
                     os.kill(pid, signal.SIGTERM)
                 except OSError:
                     pass
+            for fut in futures:  # what the children finished or cleaned up goes into summary.json
+                if fut not in reported and not fut.cancelled():
+                    try:
+                        res, reason = fut.result()
+                    except Exception:  # noqa: BLE001 - a child that died
+                        res, reason = None, "interrupted"
+                    done(futures[fut], res, reason, {})
+            return True
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-        return interrupted
