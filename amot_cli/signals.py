@@ -23,6 +23,7 @@ SIGNALS: tuple[signal.Signals, ...] = tuple(
     s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
 
 _received: list[int] = []
+_active: list[bool] = []  # non-empty inside stop_on_signals()
 
 
 class Stopped(KeyboardInterrupt):
@@ -71,13 +72,22 @@ def stop_on_signals() -> Iterator[None]:
         return
     previous = {s: signal.getsignal(s) for s in SIGNALS}
     _received.clear()
-    for s in SIGNALS:
-        signal.signal(s, _handler)
+    _active.append(True)
+    reinstall()
     try:
         yield
     finally:
+        _active.pop()
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def reinstall() -> None:
+    """Put the handlers back inside :func:`stop_on_signals` (after a library such as Ray's
+    core worker installed its own for SIGTERM)."""
+    if _active and threading.current_thread() is threading.main_thread():
+        for s in SIGNALS:
+            signal.signal(s, _handler)
 
 
 def worker_init() -> None:

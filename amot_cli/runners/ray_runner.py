@@ -18,12 +18,17 @@ import dataclasses
 import logging
 import os
 import shutil
+import socket
+import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import amot_cli
+from amot_cli import signals
 from amot_cli.errors import AmotError
 from amot_cli.io.sources import FrameSource
 from amot_cli.pipeline import SequenceResult, TrackOptions
@@ -35,6 +40,7 @@ from amot_cli.tracking.config import TrackerConfig
 
 MAX_RETRIES = 3           # task re-runs after its worker process or node died
 PROGRESS_EVERY_S = 0.5    # how often a task reports its frame count, and the driver redraws
+CONNECT_TIMEOUT_S = 5.0   # a Ray head must accept a TCP connection within this
 CANCEL_WAIT_S = 10.0      # after a stop signal: how long cancelled tasks get to clean up
 _NEED_SOURCE = "need-source"
 _detectors: dict[tuple, object] = {}  # per worker process: the detector of each (model, settings)
@@ -152,14 +158,16 @@ class RayRunner:
     def connect(self) -> None:
         """Join the cluster (one-line AmotError if there is none); fills :attr:`info`."""
         ray = import_ray()
-        os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")
         if not ray.is_initialized():
+            _check_reachable(self.address)
             try:
-                ray.init(address=self.address, logging_level=logging.ERROR, log_to_driver=False)
+                with _quiet_stderr():  # the core worker's start-up log lines (errors raise)
+                    ray.init(address=self.address, logging_level=logging.ERROR, log_to_driver=False)
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise AmotError(f"--ray {self.address}: cannot join a Ray cluster ({first[:200]}); "
                                 "start one with `ray start --head`") from None
+            signals.reinstall()  # Ray's core worker replaced the SIGTERM handler
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         self.info = {"name": "ray", "address": self.address, "nodes": len(nodes),
                      "cpus": int(ray.cluster_resources().get("CPU", 0)),
@@ -189,8 +197,8 @@ class RayRunner:
             except OSError as exc:
                 done(src, None, f"{src.location}: cannot read ({exc.strerror or exc})", {})
                 return
-            ref = task.remote(blob_ref, settings, config, src, expected, shipped, job.opts, progress,
-                              amot_cli.__version__)
+            ref = task.options(name=f"amot track {src.name}").remote(
+                blob_ref, settings, config, src, expected, shipped, job.opts, progress, amot_cli.__version__)
             pending[ref] = src
 
         for src in todo:
@@ -257,6 +265,53 @@ class RayRunner:
             res.outputs.append(str(target))
         done(src, res, None, notes)
         return res.frames
+
+
+def _check_reachable(address: str) -> None:
+    """A one-line AmotError unless a Ray head answers at ``address`` (Ray itself would retry a
+    missing one for ever); "local", which would start a new Ray instance, is refused."""
+    if address == "local":
+        raise AmotError("--ray local would start a new Ray instance; start a cluster with "
+                        "`ray start --head` and pass --ray auto or --ray HOST:PORT")
+    target: str | None = address[len("ray://"):] if address.startswith("ray://") else address
+    if not address.startswith("ray://"):
+        try:  # "auto": the cluster this machine joined (what ray.init reads), as host:port
+            from ray._private.services import canonicalize_bootstrap_address
+
+            with _quiet_stderr():
+                target = canonicalize_bootstrap_address(address)
+        except ImportError:
+            target = None if address == "auto" else address
+        except ConnectionError:  # "auto" and no cluster recorded on this machine
+            target = None
+        except Exception as exc:  # noqa: BLE001 - Ray's own parsing errors
+            raise AmotError(f"--ray {address}: {str(exc).splitlines()[0][:200]}") from None
+        if target is None:
+            raise AmotError("--ray auto: no running Ray cluster found on this machine; start one with "
+                            "`ray start --head`, or pass --ray HOST:PORT")
+    host, _, port = target.rpartition(":")
+    if not port.isdigit():
+        raise AmotError(f"--ray {address}: expected auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise AmotError(f"--ray {address}: no Ray cluster answers at {target} "
+                        f"({exc.strerror or type(exc).__name__})") from None
+
+
+@contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """File descriptor 2 to /dev/null within the block (C++ code writes there directly)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
