@@ -81,7 +81,7 @@ def kill_phase(work: Path, vis: Path, node_tmp: Path, common: list) -> dict:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     scratch = node_tmp / "amot-ray"
     partial = wait_until(lambda: next(iter(scratch.glob("*-slow-*/out/.slow.partial.mp4")), None)
-                         if scratch.is_dir() else None, 120)
+                         if scratch.is_dir() else None, 60)
     killed = None
     if partial:
         killed = int(partial.parent.parent.name.split("-", 1)[0])  # <pid>-slow-XXXX
@@ -102,7 +102,7 @@ def term_phase(work: Path, vis: Path, common: list) -> dict:
         except (OSError, ValueError, KeyError):
             return 0
 
-    seen = wait_until(finished, 180)
+    seen = wait_until(finished, 60)
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
     listing = sorted(p.name for p in out.iterdir())

@@ -187,7 +187,7 @@ class RayRunner:
         settings = {k: v for k, v in dataclasses.asdict(job.spec).items() if k != "model"}
         blob_ref = ray.put(ModelBlob.read(job.detector.path))
         progress = ray.remote(num_cpus=0)(_Progress).remote()
-        task = ray.remote(_task).options(num_cpus=threads, max_retries=MAX_RETRIES, retry_exceptions=False)
+        task = ray.remote(_task)
         config = job.config.to_dict()
         pending: dict = {}
 
@@ -197,7 +197,8 @@ class RayRunner:
             except OSError as exc:
                 done(src, None, f"{src.location}: cannot read ({exc.strerror or exc})", {})
                 return
-            ref = task.options(name=f"amot track {src.name}").remote(
+            ref = task.options(name=f"amot track {src.name}", num_cpus=threads, max_retries=MAX_RETRIES,
+                               retry_exceptions=False).remote(
                 blob_ref, settings, config, src, expected, shipped, job.opts, progress, amot_cli.__version__)
             pending[ref] = src
 
