@@ -80,7 +80,10 @@ def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
 @click.option("--conf", type=click.FloatRange(0, 1), default=None,
               help="Detection score for the high-confidence stage and new tracks (default 0.4).")
 @click.option("--input-size", default=None, help="Network input HEIGHTxWIDTH (default: the model's).")
-@click.option("--classes", default=None, help="Comma-separated class names to track (default: all).")
+@click.option("--classes", default=None,
+              help="Comma-separated classes to track: VisDrone names as the outputs report them "
+                   "(pedestrian, car, van, truck, bus, motor, ...) or the model's own class names "
+                   "(amot info lists both; default: every class that maps to a VisDrone id).")
 @click.option("--tracker-config", type=click.Path(dir_okay=False), default=None, help="Tracker YAML file.")
 @click.option("--preset", type=click.Choice(["amot", "baseline"]), default="amot", show_default=True)
 @click.option("--no-amc", is_flag=True, help="Disable the appearance-motion consistency matrix.")
@@ -117,7 +120,7 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     from amot_cli.io.frame_sink import open_jsonl
     from amot_cli.io.sources import discover_sources
     from amot_cli.io.streams import StreamOptions, split_inputs, unique_stream_names
-    from amot_cli.pipeline import TrackOptions
+    from amot_cli.pipeline import TrackOptions, effective_config
 
     to_stderr = jsonl == "-"  # standard output carries the JSON lines
     echo = (lambda *a, **k: None) if quiet else (lambda *a, **k: click.echo(*a, err=to_stderr, **k))
@@ -128,6 +131,12 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
                         input_hw=parse_hw(input_size) if input_size else None,
                         class_names=[c.strip() for c in classes.split(",")] if classes else None)
     detector = spec.build()
+    motion_only = effective_config(config, detector)
+    if motion_only is not config:
+        click.echo(f"amot: note: {detector.path.name} carries no appearance map (no 'id' output): "
+                   "tracking motion-only (IoU association; AMC, MTC and the appearance cost off)",
+                   err=True)
+        config = motion_only
     streams, paths, failures = split_inputs(list(sources), StreamOptions(reconnect=reconnect))
     found, more = discover_sources(paths) if paths else ([], [])
     failures += more
