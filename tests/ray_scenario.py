@@ -21,6 +21,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -47,9 +48,10 @@ def wait_until(predicate, timeout_s: float) -> bool:
     return False
 
 
-def start_cluster(work: Path, env: dict[str, str]) -> dict:
+def start_cluster(work: Path, env: dict[str, str], ray_tmp: Path) -> dict:
+    """Head + one more node, 1 CPU each; ``ray_tmp`` short: Ray's socket paths must fit 107 bytes."""
     ray = [sys.executable, "-m", "ray.scripts.scripts", "start", "--node-ip-address", "127.0.0.1",
-           "--num-cpus", "1", "--disable-usage-stats", "--temp-dir", str(work / "ray"),
+           "--num-cpus", "1", "--disable-usage-stats", "--temp-dir", str(ray_tmp),
            "--object-store-memory", str(100 * 1024 * 1024)]
     head = " ".join(ray + ["--head", "--port", str(PORT), "--include-dashboard=false"])
     node = " ".join(ray + ["--address", ADDRESS])
@@ -65,7 +67,8 @@ def main() -> None:
     node_tmp = work / "node-tmp"
     node_tmp.mkdir(exist_ok=True)
     env = {**os.environ, "TMPDIR": str(node_tmp), "RAY_USAGE_STATS_ENABLED": "0"}
-    report: dict = {"cluster": start_cluster(work, env)}
+    ray_tmp = Path(tempfile.mkdtemp(prefix="amot-rt-", dir="/tmp"))  # removed by the test
+    report: dict = {"ray_tmp": str(ray_tmp), "cluster": start_cluster(work, env, ray_tmp)}
     common = ["--model", model, "--ray", ADDRESS, "--threads", "1", "--quiet"]
     if report["cluster"]["rc"] == 0:
         report["batch"] = run(amot("track", vis / "a.mp4", vis / "notes.mp4", vis / "cut.mp4", hidden / "h.mp4",

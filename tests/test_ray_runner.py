@@ -81,6 +81,7 @@ def report(inputs: Path) -> dict:
                           env=_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     data = json.loads((inputs / "report.json").read_text())
+    shutil.rmtree(data["ray_tmp"], ignore_errors=True)  # Ray's session files; its processes are gone
     assert data["cluster"]["rc"] == 0, data["cluster"]["stderr"]
     return data
 
