@@ -186,3 +186,24 @@ def test_stream_inputs_are_recognised() -> None:
     assert stream_name("camera:2") == "camera2" and stream_name("/dev/video1") == "video1"
     src = open_stream("udp://127.0.0.1:5000")
     assert src.live and src.location == "udp://127.0.0.1:5000" and src.num_frames is None
+
+
+def test_jsonl_file_for_a_video_matches_the_mot_rows(model: Path, tmp_path: Path) -> None:
+    from amot_cli.synth.writer import write_sequences
+
+    seq = write_sequences(tmp_path / "g", 1, 6, seed=5, preset="easy", size=(256, 160), video=True)[0]
+    out, jsonl = tmp_path / "out", tmp_path / "frames.jsonl"
+    jsonl.write_text("stale line from an earlier run\n")
+    assert run_amot(["track", tmp_path / "g" / f"{seq.name}.mp4", "--model", model, "-o", out, "--quiet",
+                     "--jsonl", jsonl, "--no-save-video"]) == 0
+    objs = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    assert [o["frame"] for o in objs] == [1, 2, 3, 4, 5, 6] and {o["sequence"] for o in objs} == {seq.name}
+    assert all("latency_ms" not in o for o in objs)  # files have no capture time
+    rows = read_mot(out / f"{seq.name}.txt")
+    for o in objs:
+        mine = rows.select(rows.frames == o["frame"])
+        assert sorted(t["id"] for t in o["tracks"]) == sorted(mine.ids.tolist())
+        for t in o["tracks"]:
+            k = mine.ids.tolist().index(t["id"])
+            assert t["box"] == pytest.approx(mine.boxes_xywh[k].tolist(), abs=0.006)
+            assert t["class"] == int(mine.classes[k])

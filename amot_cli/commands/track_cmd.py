@@ -104,7 +104,8 @@ def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
 @click.option("--resume", is_flag=True, help="Skip sequences already complete in the output folder.")
 @click.option("--quiet", is_flag=True, help="No progress output (CI).")
 @click.option("--ray", "ray_address", is_flag=False, flag_value="auto", default=None, metavar="[auto|ADDRESS]",
-              help="Run one Ray task per sequence on an existing Ray cluster (needs amot[ray]).")
+              help="Run one Ray task per sequence on an existing Ray cluster (needs amot[ray]); "
+                   "give the value or put --ray last.")
 @click.option("--jsonl", type=click.Path(dir_okay=False, allow_dash=True), default=None,
               help="Write one JSON object per tracked frame to this file ('-': standard output).")
 @click.option("--reconnect", type=click.IntRange(0), default=0, show_default=True,
@@ -157,8 +158,8 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     else:
         out = next_run_dir(root)
     ensure_writable(out)
-    if jsonl:
-        open_jsonl(jsonl, truncate=True).flush()  # a file starts empty; sequences append to it
+    if jsonl and jsonl != "-":
+        open_jsonl(jsonl, truncate=True).close()  # the file starts empty; sequences append to it
     opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames,
                         jsonl=jsonl)
     echo(f"tracking {len(found)} source(s) with {detector.path.name} "
