@@ -100,7 +100,8 @@ def _task(blob: ModelBlob, settings: dict, config: dict, source: FrameSource, ex
     if version != amot_cli.__version__:
         return {"kind": "failed", **where, "reason": f"the Ray worker at {ip} has amot {amot_cli.__version__}, "
                 f"the driver {version}"}
-    attempt = ray.get(progress.begin.remote(source.name))
+    # No ray.get before the work: a task blocked in ray.get lends its CPUs to another task,
+    # which would run more sequences at once than the cluster has CPUs for.
     work = _scratch_dir(source.name)
     where["shipped"] = shipped is not None
     try:
@@ -108,6 +109,7 @@ def _task(blob: ModelBlob, settings: dict, config: dict, source: FrameSource, ex
             source = unpack_source(source, shipped, work / "source")
         elif not visible_here(source, expected):
             return {"kind": _NEED_SOURCE, **where}
+        progress.begin.remote(source.name)
         last = [0.0]
 
         def report(frames: int, elapsed_s: float) -> None:
@@ -120,11 +122,12 @@ def _task(blob: ModelBlob, settings: dict, config: dict, source: FrameSource, ex
         out = work / "out"
         out.mkdir()
         res, reason = track_one(source, detector, TrackerConfig.from_dict(config), out, opts, progress=report)
-        progress.update.remote(source.name, res.frames if res else 0)
+        # the actor runs one caller's calls in order: this answer counts this attempt's begin
+        where["attempt"] = ray.get(progress.finish.remote(source.name, res.frames if res else 0))
         if res is None:
-            return {"kind": "failed", **where, "attempt": attempt, "reason": reason}
+            return {"kind": "failed", **where, "reason": reason}
         files = {Path(p).name: Path(p).read_bytes() for p in res.outputs}
-        return {"kind": "done", **where, "attempt": attempt, "result": res, "files": files}
+        return {"kind": "done", **where, "result": res, "files": files}
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -136,13 +139,17 @@ class _Progress:
         self.attempts: dict[str, int] = {}
         self.frames: dict[str, int] = {}
 
-    def begin(self, name: str) -> int:
+    def begin(self, name: str) -> None:
         self.attempts[name] = self.attempts.get(name, 0) + 1
         self.frames[name] = 0
-        return self.attempts[name]
 
     def update(self, name: str, frames: int) -> None:
         self.frames[name] = frames
+
+    def finish(self, name: str, frames: int) -> int:
+        """The last report of an attempt; returns how many attempts the sequence has had."""
+        self.frames[name] = frames
+        return self.attempts.get(name, 0)
 
     def snapshot(self) -> dict[str, int]:
         return dict(self.frames)
