@@ -235,9 +235,13 @@ class RayRunner:
         except KeyboardInterrupt:
             for ref in pending:  # KeyboardInterrupt in the task: it removes its partial files
                 ray.cancel(ref, force=False)
-            ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_WAIT_S)
-            for src in pending.values():
-                done(src, None, "interrupted", {})
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_WAIT_S)
+            for ref, src in pending.items():
+                out = _result(ray, ref) if ref in ready else None
+                if out is not None and out["kind"] == "done":  # it finished before the cancel
+                    self._handle(out, src, job, done, submit)
+                else:
+                    done(src, None, "interrupted", {})
             return True
         finally:
             bar.end()
@@ -252,6 +256,11 @@ class RayRunner:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             done(src, None, f"Ray task failed: {first[:300]}", {})
             return 0
+        return self._handle(out, src, job, done, submit)
+
+    def _handle(self, out: dict, src: FrameSource, job: BatchJob, done: DoneFn, submit) -> int:
+        """Ship the source, report a failure, or write the outputs of a finished sequence."""
+        ray = import_ray()
         notes = {"ray": {k: out[k] for k in ("node", "attempt", "shipped") if k in out}}
         if out["kind"] == _NEED_SOURCE:
             try:
@@ -305,6 +314,14 @@ def _check_reachable(address: str) -> None:
     except OSError as exc:
         raise AmotError(f"--ray {address}: no Ray cluster answers at {target} "
                         f"({exc.strerror or type(exc).__name__})") from None
+
+
+def _result(ray, ref) -> dict | None:
+    """A finished task's answer, or None if it raised (cancelled, or died too often)."""
+    try:
+        return ray.get(ref, timeout=CANCEL_WAIT_S)
+    except Exception:  # noqa: BLE001
+        return None
 
 
 @contextmanager
