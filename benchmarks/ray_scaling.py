@@ -129,14 +129,23 @@ def render(p: dict) -> str:
              f"{p['size'][0]}x{p['size'][1]}), model {p['model']}, `--threads 1`, annotated video on. "
              "Wall time of the whole `amot track` command (start-up included); median of the rounds; "
              "ratio = against the local 1-process run of the same phase.", "",
-             "| phase | run | wall s | frames/s | ratio vs local | per-sequence tracking fps |",
-             "|---|---|---|---|---|---|"]
+             "| phase | run | wall s | frames/s | ratio vs local | per-sequence tracking fps | load avg (1 min) |",
+             "|---|---|---|---|---|---|---|"]
     for title, label, ph in rows:
         fps = median(runs, label, "fps", ph)
         seq_fps = [f for r in runs if r["label"] == label and r["phase"] == ph for f in r["seq_fps"]]
         lines.append(f"| {ph} | {title} | {median(runs, label, 'wall_s', ph):.1f} | {fps:.2f} | "
-                     f"{fps / base[ph]:.2f} | {statistics.median(seq_fps):.2f} |")
+                     f"{fps / base[ph]:.2f} | {statistics.median(seq_fps):.2f} | "
+                     f"{median(runs, label, 'loadavg_1', ph):.1f} |")
     m = model_numbers(p)
+    rounds = len([r for r in runs if r["label"] == "ray x1"])
+    lines += ["", f"{rounds} rounds; machine: {p['machine']['nproc']} cores ({p['machine']['cpu']}), shared with "
+              "other users' jobs (the load average column: runnable tasks on the 2 cores). "
+              f"Reading: one task tracks at {m['f1']:.1f} frames/s; two at once at {m['f1_x2']:.1f} each, "
+              f"{2 * m['f1_x2']:.1f} together, so the second core added {100 * (2 * m['f1_x2'] / m['f1'] - 1):.0f} % "
+              "of compute on this loaded machine, and the longer Ray start-up (below) takes that back on "
+              "a 4-sequence batch. Two Ray workers on one shared 2-core box measure Ray's overhead, not "
+              "its scaling; across nodes each worker has its own cores (the model below)."]
     lines += ["", "## The numbers that feed the scaling model", "",
               "| quantity | measured |", "|---|---|",
               f"| f1: frames/s of one 1-thread task (median over sequences, ray x1) | {m['f1']:.2f} |",
@@ -199,7 +208,25 @@ def scaling_model(p: dict, m: dict) -> list[str]:
         "users' jobs also compete. Adding nodes does not pay it.",
         "  4. *Ray overheads* (task dispatch, object store, the progress actor) are milliseconds per "
         "sequence: negligible next to L / f1 for any real clip.",
-    ]
+        "", *prediction(m, cap)]
+
+
+def prediction(m: dict, link_cap_fps: float, seqs: int = 64, frames: int = 900, cores: int = 2) -> list[str]:
+    """The model evaluated for a batch of ``seqs`` clips of ``frames`` frames on N nodes of
+    ``cores`` cores, with this machine's per-core speed when all its cores are busy."""
+    f, t0 = m["f1_x2"], m["start_ray"]
+    lines = [f"Predicted by the model for {seqs} clips of {frames} frames (30 s at 30 fps) on N nodes "
+             f"like this one ({cores} cores, f1 = {f:.1f} frames/s with all cores busy, T0 = {t0:.1f} s):", "",
+             "| N nodes | busy cores | batch time | frames/s | speed-up vs N=1 |", "|---|---|---|---|---|"]
+    base = None
+    for n in (1, 2, 4, 8, 16, 32, 64):
+        t = t0 + -(-seqs // (n * cores)) * frames / f
+        fps = min(seqs * frames / t, link_cap_fps)
+        base = base or fps
+        lines.append(f"| {n} | {min(n * cores, seqs)} | {t / 60:.1f} min | {fps:,.0f} | {fps / base:.1f} |")
+    lines += ["", f"Past N = {seqs // cores} nodes the {seqs} sequences are all running at once and the batch "
+              f"time is one clip's {frames / f / 60:.1f} min plus T0: more nodes add nothing (granularity)."]
+    return lines
 
 
 def main() -> None:
@@ -209,6 +236,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--data-dir", default=str(DEFAULT_DATA_DIR))
     ap.add_argument("--out-dir", default=str(RESULTS_DIR))
+    ap.add_argument("--render-only", action="store_true",
+                    help="rewrite ray_scaling.md from the existing ray_scaling.json")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--work", help=argparse.SUPPRESS)
     ap.add_argument("--report", help=argparse.SUPPRESS)
@@ -216,6 +245,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.inside:
         inside(args)
+        return
+    if args.render_only:
+        payload = json.loads((Path(args.out_dir) / "ray_scaling.json").read_text())
+        write_results(args.out_dir, "ray_scaling", payload, render(payload))
         return
     import tempfile
 
