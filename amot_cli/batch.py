@@ -1,17 +1,15 @@
 """Run ``amot track`` over many sources: output folder, resume, parallel workers, summary, eval.
 
 ``summary.json`` (written atomically after every sequence) records per sequence the status,
-frames, tracks, per-stage timings and outputs, plus the model and the tracker config. Every
+frames, tracks, per-stage timings and outputs, plus the model and the tracker config. A broken
+source is recorded and the batch goes on; the caller reports failures at the end. Every
 source given appears in it: a tracked one under ``sequences`` (a partial one there and under
-``failures``), one that could not be opened under ``failures``. A broken source is recorded and
-the batch goes on; the caller reports failures at the end. ``--eval`` adds ``evaluation``.
+``failures``), one that could not be opened under ``failures``. ``--eval`` adds ``evaluation``.
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import datetime as dt
 import json
-import multiprocessing as mp
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,8 +19,9 @@ from amot_cli.detect.onnx_model import OnnxDetector
 from amot_cli.errors import AmotError
 from amot_cli.io.mot_text import atomic_write_text
 from amot_cli.io.sources import FrameSource
-from amot_cli.pipeline import SequenceResult, TrackOptions, track_sequence
-from amot_cli.progress import ProgressLine
+from amot_cli.pipeline import SequenceResult, TrackOptions
+from amot_cli.runners import BatchJob, Runner
+from amot_cli.runners.local import LocalRunner
 from amot_cli.tracking.config import TrackerConfig
 
 
@@ -48,15 +47,6 @@ class BatchResult:
     failures: list[tuple[str, str]] = field(default_factory=list)  # (source, one-line reason)
     interrupted: bool = False
     summary: "Summary | None" = None
-
-
-def failure_reason(source: str, name: str | None, reason: str) -> str:
-    """``reason`` without a leading ``<source>:`` or ``<name>:`` -- the caller names the source
-    once (``half.mp4: frame 12: ...``, not ``half.mp4: half: frame 12: ...``)."""
-    for prefix in (source, name):
-        if prefix and reason.startswith(f"{prefix}: "):
-            return reason[len(prefix) + 2:]
-    return reason
 
 
 def next_run_dir(root: Path, name: str = "exp") -> Path:
@@ -110,17 +100,17 @@ class Summary:
 
     def complete(self, source: FrameSource, out_dir: Path, opts: TrackOptions) -> bool:
         entry = self.sequences.get(source.name)
-        if not entry or entry.get("status") != "ok":
+        if source.live or not entry or entry.get("status") != "ok":  # a stream is never complete
             return False
         need = [out_dir / f"{source.name}.txt"] + ([out_dir / f"{source.name}.mp4"] if opts.save_video else [])
         return all(p.is_file() for p in need)
 
-    def record(self, result: SequenceResult | None = None, failure: tuple[str, str] | None = None,
-               status: str = "failed") -> None:
+    def record(self, result: SequenceResult | None = None, notes: dict | None = None,
+               failure: tuple[str, str] | None = None, status: str = "failed") -> None:
         """Add a sequence result and/or a failure ``(source, reason)`` (status ``failed``,
         ``partial`` or ``interrupted``), then rewrite the file."""
         if result is not None:
-            self.sequences[result.name] = result.to_dict()
+            self.sequences[result.name] = {**result.to_dict(), **(notes or {})}
         if failure is not None:
             self.failures.append({"source": failure[0], "status": status, "error": failure[1]})
         self.write()
@@ -138,23 +128,21 @@ class Summary:
         atomic_write_text(self.path, json.dumps(data, indent=2, default=str) + "\n")
 
 
-def _worker(spec: DetectorSpec, config: dict, source: FrameSource, out_dir: str, opts: TrackOptions):
-    """Process-pool entry: returns (result, None) or (None, reason)."""
-    try:
-        det = spec.build()
-        return track_sequence(source, det, TrackerConfig.from_dict(config), Path(out_dir), opts), None
-    except AmotError as exc:
-        return None, str(exc)
-    except KeyboardInterrupt:
-        return None, "interrupted"
-    except Exception as exc:  # noqa: BLE001 - one broken source must not end the batch
-        return None, f"{type(exc).__name__}: {exc}"
+def failure_reason(source: str, name: str | None, reason: str) -> str:
+    """``reason`` without a leading ``<source>:`` or ``<name>:`` -- the caller names the source
+    once (``half.mp4: frame 12: ...``, not ``half.mp4: half: frame 12: ...``)."""
+    for prefix in (source, name):
+        if prefix and reason.startswith(f"{prefix}: "):
+            return reason[len(prefix) + 2:]
+    return reason
 
 
 def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDetector, config: TrackerConfig,
               out_dir: Path, opts: TrackOptions, workers: int = 1, resume: bool = False,
-              quiet: bool = False, echo=print, unopened: list[tuple[str, str]] = ()) -> BatchResult:
-    """Track every source; returns what happened to each (failures do not raise).
+              quiet: bool = False, echo=print, runner: Runner | None = None,
+              unopened: list[tuple[str, str]] = ()) -> BatchResult:
+    """Track every source with ``runner`` (default: :class:`LocalRunner` with ``workers``);
+    returns what happened to each (failures do not raise).
 
     unopened: ``(input, reason)`` of the inputs that could not be opened as sources; they are
     recorded in the summary (and the result's failures) first.
@@ -174,68 +162,38 @@ def run_batch(sources: list[FrameSource], spec: DetectorSpec, detector: OnnxDete
     if batch.skipped and not quiet:
         echo(f"resume: skipping {len(batch.skipped)} complete sequence(s)")
 
-    def done(src: FrameSource, res: SequenceResult | None, reason: str | None, k: int) -> None:
-        path = str(src.path)
+    finished = [0]
+
+    def done(src: FrameSource, res: SequenceResult | None, reason: str | None, notes: dict) -> None:
+        where = src.location
+        if reason == "interrupted":  # stopped by a signal: recorded, not a failure of the source
+            summary.record(failure=(where, reason), status="interrupted")
+            return
+        finished[0] += 1
+        k = finished[0]
         if res is not None:
             batch.results.append(res)
-            if res.status != "ok":
-                why = failure_reason(path, src.name, res.error or res.status)
-                batch.failures.append((path, why))
-                summary.record(res, failure=(path, why), status=res.status)
+            if res.status not in ("ok", "stopped"):
+                why = failure_reason(where, src.name, res.error or res.status)
+                batch.failures.append((where, why))
+                summary.record(res, notes, failure=(where, why), status=res.status)
             else:
-                summary.record(res)
+                summary.record(res, notes)
             if not quiet:
                 fps = res.frames / res.wall_s if res.wall_s else 0.0
-                note = f"  [{res.status}: {failure_reason(path, src.name, res.error or '')}]" \
+                note = f"  [{res.status}: {failure_reason(where, src.name, res.error or '')}]" \
                     if res.status != "ok" else ""
                 echo(f"[{k}/{len(todo)}] {res.name}: {res.frames} frames, {res.tracks} tracks, "
                      f"{fps:.1f} fps -> {res.outputs[0]}{note}")
         else:
-            why = failure_reason(path, src.name, reason or "failed")
-            batch.failures.append((path, why))
-            summary.record(failure=(path, why))
+            why = failure_reason(where, src.name, reason or "failed")
+            batch.failures.append((where, why))
+            summary.record(failure=(where, why))
             if not quiet:
                 echo(f"[{k}/{len(todo)}] {src.name}: FAILED: {why}")
 
-    if workers > 1 and len(todo) > 1:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = {pool.submit(_worker, spec, config.to_dict(), s, str(out_dir), opts): s for s in todo}
-            try:
-                for k, fut in enumerate(cf.as_completed(futures), 1):
-                    res, reason = fut.result()
-                    done(futures[fut], res, reason, k)
-            except KeyboardInterrupt:
-                batch.interrupted = True
-                pool.shutdown(wait=True, cancel_futures=True)
-        return batch
-
-    def frames_of(src: FrameSource) -> int | None:
-        if src.num_frames is None:
-            return None
-        n = -(-src.num_frames // opts.frame_stride)
-        return min(n, opts.max_frames) if opts.max_frames else n
-
-    bar = ProgressLine(enabled=not quiet)
-    batch_total = sum(frames_of(s) or 0 for s in todo) if len(todo) > 1 else 0
-    batch_done = 0
-    for k, src in enumerate(todo, 1):
-        total = frames_of(src)
-        bar.start(f"[{k}/{len(todo)}] {src.name}", total, batch_done, batch_total)
-        batch_done += total or 0
-        try:
-            res = track_sequence(src, detector, config, out_dir, opts, progress=bar.update)
-            bar.end()
-            done(src, res, None, k)
-        except KeyboardInterrupt:
-            bar.end()
-            batch.interrupted = True
-            summary.record(failure=(str(src.path), "interrupted"), status="interrupted")
-            break
-        except AmotError as exc:
-            bar.end()
-            done(src, None, str(exc), k)
-        except Exception as exc:  # noqa: BLE001 - keep going past one broken source
-            bar.end()
-            done(src, None, f"{type(exc).__name__}: {exc}", k)
+    runner = runner or LocalRunner(workers)
+    summary.head["runner"] = runner.describe()
+    job = BatchJob(spec, detector, config, out_dir, opts, quiet, echo)
+    batch.interrupted = runner.run(job, todo, done)
     return batch
