@@ -72,7 +72,8 @@ def test_signal_mid_batch_is_clean_then_resume(batch: Path, tmp_path: Path, sign
     assert f"interrupted ({signal.Signals(signum).name})" in lines[-1] and "--resume" in lines[-1]
     assert not (out / "b-long.txt").exists() and not list(out.glob(".*"))  # no partial files
     summary = json.loads((out / "summary.json").read_text())
-    assert {"source": str(batch / "batch" / "b-long.mp4"), "error": "interrupted"} in summary["failures"]
+    assert {"source": str(batch / "batch" / "b-long.mp4"), "status": "interrupted",
+            "error": "interrupted"} in summary["failures"]
     if workers == 1:
         assert [s["name"] for s in summary["sequences"]] == ["a-short"]
         assert summary["sequences"][0]["status"] == "ok" and (out / "a-short.mp4").is_file()

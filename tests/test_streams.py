@@ -173,7 +173,7 @@ def test_unreachable_stream_and_camera_fail_in_one_line(model: Path, tmp_path: P
     assert code == 2 and len(err) == 3 and "Traceback" not in "".join(err)
     assert err[0].startswith(f"amot: failed: {url}: ") and "no frame received (cannot open the stream)" in err[0]
     assert err[1].startswith("amot: failed: camera:9: ")
-    assert err[2] == f"amot: error: 2 of 2 source(s) failed; the others' results are in {tmp_path / 'o'}"
+    assert err[2] == "amot: error: all 2 sources failed"
 
 
 def test_stream_inputs_are_recognised() -> None:
