@@ -10,7 +10,13 @@ from amot_cli.errors import AmotError
 
 
 class Interrupted(AmotError):
-    exit_code = 130
+    """Stopped by Ctrl-C, SIGTERM or SIGHUP: exit status 128 + the signal number."""
+
+    def __init__(self, message: str) -> None:
+        from amot_cli.signals import exit_code
+
+        super().__init__(message)
+        self.exit_code = exit_code()
 
 
 def _tracker_config(config_file: str | None, preset: str, no_amc: bool, no_mtc: bool, conf: float | None):
@@ -48,7 +54,13 @@ def _evaluate(results, sources, written_fmt: str, gates, echo) -> tuple[dict, li
             continue
         gt = (read_visdrone if src.gt_format == "visdrone" else read_mot)(src.gt_path)
         gt = gt.select(np.isin(gt.frames, np.asarray(res.tracked_frames)))
-        pred = (read_visdrone if written_fmt == "visdrone" else read_mot)(res.outputs[0])
+        written = Path(res.outputs[0])
+        if written.is_file():
+            pred = (read_visdrone if written_fmt == "visdrone" else read_mot)(written)
+        elif res.rows is not None:       # written elsewhere (a Ray worker's node): its rows
+            pred = res.rows
+        else:
+            continue
         n = src.num_frames or max(res.tracked_frames)
         fmt = src.gt_format or "mot"
         groups.setdefault(fmt, {})[res.name] = (gt, pred, n)
@@ -81,6 +93,19 @@ def _finish_message(failures: list[tuple[str, str]], attempted: int, partial: in
         kept = f"; partial results of {partial} in {out}" if partial else ""
         return f"all {attempted} sources failed{kept}"
     return f"{len(failures)} of {attempted} sources failed; the other results are in {out}"
+
+
+def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
+    """The Ray runner, connected (a one-line error if Ray or the cluster is missing)."""
+    if workers > 1:
+        raise AmotError("--workers and --ray exclude each other: Ray runs one task per sequence on the cluster")
+    if live or jsonl:
+        raise AmotError("live sources and --jsonl follow frames as they are tracked; run them without --ray")
+    from amot_cli.runners.ray_runner import RayRunner
+
+    runner = RayRunner(address)
+    runner.connect()
+    return runner
 
 
 @click.command("track")
@@ -124,26 +149,37 @@ def _finish_message(failures: list[tuple[str, str]], attempted: int, partial: in
 @click.option("--overwrite", is_flag=True, help="Write into an existing output folder.")
 @click.option("--resume", is_flag=True, help="Skip sequences already complete in the output folder.")
 @click.option("--quiet", is_flag=True, help="No progress output (CI).")
+@click.option("--ray", "ray_address", is_flag=False, flag_value="auto", default=None, metavar="[auto|ADDRESS]",
+              help="Run one Ray task per sequence on an existing Ray cluster (needs amot[ray]); "
+                   "give the value or put --ray last.")
+@click.option("--jsonl", type=click.Path(dir_okay=False, allow_dash=True), default=None,
+              help="Write one JSON object per tracked frame to this file ('-': standard output).")
+@click.option("--reconnect", type=click.IntRange(0), default=0, show_default=True,
+              help="Live sources: reopen a dropped stream up to N times, with back-off.")
 def track(sources, out_dir, model, conf, input_size, classes, tracker_config, preset, no_amc, no_mtc,
           frame_stride, max_frames, providers, threads, workers, fmt, save_video, do_eval, mins, maxs,
-          overwrite, resume, quiet) -> None:
+          overwrite, resume, quiet, ray_address, jsonl, reconnect) -> None:
     """Track objects in SOURCES: video files, image folders, MOTChallenge or VisDrone sequences,
-    or folders / glob patterns of any of these (batch)."""
+    folders / glob patterns of any of these (batch), live streams (rtsp://, http(s)://, udp://,
+    tcp://, ...) and cameras (/dev/videoN, camera:N)."""
     from amot_cli.batch import (DetectorSpec, ensure_writable, failure_reason, latest_run_dir,
                                 next_run_dir, run_batch)
     from amot_cli.detect.onnx_model import parse_input_size
+    from amot_cli.io.frame_sink import open_jsonl
     from amot_cli.io.sources import discover_sources
+    from amot_cli.io.streams import StreamOptions, split_inputs, unique_stream_names
     from amot_cli.metrics.gates import enforce, parse_gates
     from amot_cli.pipeline import TrackOptions, effective_config
     from amot_cli.sizes import format_wh
 
-    echo = (lambda *a, **k: None) if quiet else click.echo
+    to_stderr = jsonl == "-"  # standard output carries the JSON lines
+    echo = (lambda *a, **k: None) if quiet else (lambda *a, **k: click.echo(*a, err=to_stderr, **k))
     gates = parse_gates(mins, maxs)
     do_eval = do_eval or bool(gates)
     config = _tracker_config(tracker_config, preset, no_amc, no_mtc, conf)
     cores = os.cpu_count() or 1
     spec = DetectorSpec(model=model, providers=providers.split(",") if providers else None,
-                        threads=threads or max(1, cores // workers),
+                        threads=threads or (1 if ray_address else max(1, cores // workers)),
                         input_hw=parse_input_size(input_size) if input_size else None,
                         class_names=[c.strip() for c in classes.split(",")] if classes else None)
     detector = spec.build()
@@ -155,7 +191,12 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
                    "tracking motion-only (IoU association; AMC, MTC and the appearance cost off)",
                    err=True)
         config = motion_only
-    found, failures = discover_sources(list(sources))
+    streams, paths, failures = split_inputs(list(sources), StreamOptions(reconnect=reconnect))
+    found, more = discover_sources(paths) if paths else ([], [])
+    failures += more
+    unique_stream_names(streams, {s.name for s in found})
+    found += streams
+    runner = _ray_runner(ray_address, workers, bool(streams), jsonl) if ray_address else None
     if not found and failures:
         if len(failures) == 1:
             raise AmotError(failures[0][1])
@@ -171,21 +212,27 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     else:
         out = next_run_dir(root)
     ensure_writable(out)
-    opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames)
+    if jsonl and jsonl != "-":
+        open_jsonl(jsonl, truncate=True).close()  # the file starts empty; sequences append to it
+    opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames,
+                        jsonl=jsonl)
     attempted = len(found) + len(failures)
     not_opened = f" ({len(failures)} could not be opened)" if failures else ""
     echo(f"tracking {attempted} source(s){not_opened} with {detector.path.name} "
          f"({format_wh(detector.input_hw)}) -> {out}")
     batch = run_batch(found, spec, detector, config, out, opts, workers=workers, resume=resume,
-                      quiet=quiet, echo=echo, unopened=failures)
+                      quiet=quiet, echo=echo, runner=runner, unopened=failures)
     failed_gates: list[str] = []
     if do_eval and batch.results:
-        evaluation, failed_gates = _evaluate(batch.results, found, fmt, gates, click.echo)
+        evaluation, failed_gates = _evaluate(batch.results, found, fmt, gates,
+                                             lambda *a: click.echo(*a, err=to_stderr))
         if evaluation and batch.summary is not None:
             batch.summary.record_evaluation(evaluation)
     if batch.interrupted:
-        raise Interrupted(f"interrupted: {len(batch.results)} sequence(s) complete in {out}; "
-                          "rerun with --resume to continue")
+        from amot_cli.signals import signal_name
+
+        raise Interrupted(f"interrupted ({signal_name()}): {len(batch.results)} sequence(s) complete in {out}"
+                          + ("" if streams and len(found) == 1 else "; rerun with --resume to continue"))
     if batch.failures:
         partial = sum(r.status == "partial" for r in batch.results)
         if attempted > 1:
