@@ -57,7 +57,7 @@ def test_decode_hand_computed_box_and_embedding() -> None:
     np.testing.assert_allclose(reid.cells_to_image(np.array([5 * 16 + 10])), [[82.0, 20.0]], atol=1e-4)
 
 
-def test_decode_ltrb_topk_and_clipping() -> None:
+def test_decode_ltrb_topk_and_no_clipping() -> None:
     meta = ModelMeta(input_hw=(32, 64), classes=("pedestrian", "car"), wh_format="ltrb", reid_dim=4)
     out = _outputs(wh_ch=4)
     for k, (y, x) in enumerate([(1, 1), (4, 4), (6, 12)]):
@@ -67,8 +67,9 @@ def test_decode_ltrb_topk_and_clipping() -> None:
     dets, _ = decode_heads(out, meta, lb, image_hw=(32, 64), min_score=0.1, top_k=2)
     assert len(dets) == 2
     np.testing.assert_allclose(dets.scores, [0.7, 0.6], atol=1e-6)  # best first
-    # cell (12, 6): x1 = (12-1)*4 = 44, y1 = (6-2)*4 = 16, x2 = (12+3)*4 = 60, y2 = (6+4)*4 = 40 -> clip 32
-    np.testing.assert_allclose(dets.boxes_xyxy[0], [44, 16, 60, 32], atol=1e-4)
+    # cell (12, 6): x1 = (12-1)*4 = 44, y1 = (6-2)*4 = 16, x2 = (12+3)*4 = 60, y2 = (6+4)*4 = 40:
+    # past the 32-px image bottom, kept unclipped as FairMOT's post-processing does
+    np.testing.assert_allclose(dets.boxes_xyxy[0], [44, 16, 60, 40], atol=1e-4)
 
 
 def test_peak_nms_keeps_only_local_maxima() -> None:

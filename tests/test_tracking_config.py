@@ -32,6 +32,14 @@ def test_baseline_preset_and_overrides():
         TrackerConfig.preset("deepsort")
 
 
+def test_fairmot_preset_is_the_baseline_with_fairmots_rules():
+    b, f = TrackerConfig.preset("baseline"), TrackerConfig.preset("fairmot")
+    assert b.byte_low_stage and b.stage2_lost and b.per_class and not b.iou_plus_one
+    diff = {k: v for k, v in f.to_dict().items() if b.to_dict()[k] != v}
+    assert diff == {"stage1_thresh": 0.4, "stage2_thresh": 0.5, "unconfirmed_thresh": 0.7,
+                    "byte_low_stage": False, "stage2_lost": False, "iou_plus_one": True}
+
+
 def test_yaml_preset_plus_overrides_and_round_trip(tmp_path):
     p = tmp_path / "t.yaml"
     p.write_text("preset: baseline\nmtc: true\nsigma: 7\nlow_thresh_by_class: {6: 0.15, 5: null}\n")

@@ -69,15 +69,17 @@ def test_c_lookalike_pair_crossing_keeps_identities():
     assert len(ids[1]) == 1 and len(ids[2]) == 1 and ids[1] != ids[2]
 
 
-@pytest.mark.parametrize("fps, gap, same", [(30, 30, True), (30, 31, False),
-                                            (60, 60, True), (60, 61, False)])
+@pytest.mark.parametrize("fps, gap, same", [(30, 32, True), (30, 33, False),
+                                            (60, 62, True), (60, 63, False)])
 def test_d_lost_track_expires_after_buffer(fps, gap, same):
+    # FairMOT/ByteTrack expire after association and keep an expired track in the Lost pool
+    # one more frame: last updated on frame f, still matched on f + max_time_lost + 2
     last, back = 10, 10 + gap            # object 1 last seen at `last`, back at `back`
     gt = linear_gt([(200.0, 200.0), (400.0, 100.0)], [(0.0, 0.0), (1.0, 0.0)], back + 3)
     hidden = {(f, 1) for f in range(last + 1, back)}
     scene = build_scene(gt, SceneOptions(hidden=hidden))
     tracker = Tracker(TrackerConfig.preset("amot"), frame_rate=fps)
-    assert tracker.max_time_lost == gap - (0 if same else 1)
+    assert tracker.max_time_lost == fps        # 30-frame buffer at 30 fps, scaled by fps/30
     per = assign_gt(scene, run(tracker, scene))
     before, after = per[last - 1][1], per[back + 1][1]
     assert (before == after) is same

@@ -1,6 +1,7 @@
 """Scene builders for the tracker tests: ground truth -> detections + synthetic ReID maps.
 
-Independent of any network. Ground truth is a list of ``Gt`` frames (the fields of
+Independent of any network. Optional clutter: false detections (det id -1) with random
+boxes and vectors. Ground truth is a list of ``Gt`` frames (the fields of
 ``amot_cli.synth.iter_sequence`` frames: frame, ids, boxes_xywh, classes). Each identity gets a
 random unit vector (look-alike pairs: nearly equal vectors); each frame's embedding of an
 object is that vector + small noise, re-normalised. The map (D, H*W), stride 4, ratio 1, no
@@ -50,6 +51,8 @@ class SceneOptions:
     missing: set[tuple[int, int]] = field(default_factory=set)  # (frame, id): no detection
     hidden: set[tuple[int, int]] = field(default_factory=set)   # (frame, id): not in the map
     scores: dict[tuple[int, int], float] = field(default_factory=dict)
+    clutter_per_frame: float = 0.0   # mean number (Poisson) of false detections per frame
+    clutter_score: tuple[float, float] = (0.3, 0.7)   # their score range (uniform)
     seed: int = 0
 
 
@@ -74,13 +77,13 @@ def linear_gt(starts_xy: list[tuple[float, float]], velocities_xy: list[tuple[fl
     return out
 
 
-def synth_gt(seed: int = 1, num_frames: int = 60, size_wh: tuple[int, int] = (1280, 720)
-             ) -> list[Gt]:
+def synth_gt(seed: int = 1, num_frames: int = 60, size_wh: tuple[int, int] = (1280, 720),
+             preset: str = "uav") -> list[Gt]:
     """Ground truth from ``amot synth`` (visible objects only)."""
     from amot_cli.synth import iter_sequence
 
     out = []
-    for f in iter_sequence(preset="uav", seed=seed, num_frames=num_frames, size=size_wh,
+    for f in iter_sequence(preset=preset, seed=seed, num_frames=num_frames, size=size_wh,
                            render=False):
         keep = np.asarray(f.visibility) > 0.3
         out.append(Gt(int(f.frame), np.asarray(f.ids)[keep], np.asarray(f.boxes_xywh, float)[keep],
@@ -127,6 +130,14 @@ def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFram
             classes.append(cls)
             embs.append(e)
             det_ids.append(oid)
+        for _ in range(rng.poisson(opt.clutter_per_frame) if opt.clutter_per_frame else 0):
+            bw, bh = rng.uniform(10, 60, 2)          # a false detection: random box and vector
+            x, y = rng.uniform(0, w - bw), rng.uniform(0, h - bh)
+            boxes.append(np.array([x, y, x + bw, y + bh]))
+            scores.append(float(rng.uniform(*opt.clutter_score)))
+            classes.append(int(rng.choice(g.classes)) if len(g.classes) else 4)
+            embs.append(_unit(rng.standard_normal(opt.dim)).astype(np.float32))
+            det_ids.append(-1)
         dets = Detections(np.array(boxes, np.float32).reshape(-1, 4),
                           np.array(scores, np.float32), np.array(classes, np.int32),
                           np.array(embs, np.float32).reshape(-1, opt.dim))

@@ -63,7 +63,9 @@ def _evaluate(results, sources, echo) -> None:
 @click.option("--input-size", default=None, help="Network input HEIGHTxWIDTH (default: the model's).")
 @click.option("--classes", default=None, help="Comma-separated class names to track (default: all).")
 @click.option("--tracker-config", type=click.Path(dir_okay=False), default=None, help="Tracker YAML file.")
-@click.option("--preset", type=click.Choice(["amot", "baseline"]), default="amot", show_default=True)
+@click.option("--preset", type=click.Choice(["amot", "baseline", "fairmot"]), default="amot",
+              show_default=True, help="amot: the paper's tracker; baseline: its baseline row; "
+              "fairmot: the baseline with FairMOT's own association rules.")
 @click.option("--no-amc", is_flag=True, help="Disable the appearance-motion consistency matrix.")
 @click.option("--no-mtc", is_flag=True, help="Disable motion-aware track continuation.")
 @click.option("--frame-stride", type=click.IntRange(1), default=1, show_default=True,

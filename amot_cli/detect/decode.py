@@ -36,7 +36,7 @@ def decode_heads(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: L
                  class_mask: NDArray[np.bool_] | None = None) -> tuple[Detections, ReidFrame]:
     """Model outputs (NCHW, batch 1) -> (detections in image px, ReID frame for AMC).
 
-    image_hw: (H, W) of the original frame, for clipping. class_mask: (C,) bool of hm channels
+    image_hw: (H, W) of the original frame (unused: boxes are not clipped). class_mask: (C,) bool of hm channels
     to keep (None = all).
     """
     hm = outputs["hm"][0]
@@ -63,9 +63,8 @@ def decode_heads(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: L
     s = meta.stride
     corners = np.stack([x1 * s, y1 * s, x2 * s, y2 * s], 1).reshape(-1, 2, 2)
     boxes = lb.input_to_image(corners).reshape(-1, 4)
-    ih, iw = image_hw
-    np.clip(boxes[:, 0::2], 0, iw, out=boxes[:, 0::2])
-    np.clip(boxes[:, 1::2], 0, ih, out=boxes[:, 1::2])
+    # not clipped to the image (FairMOT's ctdet_post_process does not clip either); only
+    # degenerate boxes are dropped
     valid = (boxes[:, 2] - boxes[:, 0] > 0.5) & (boxes[:, 3] - boxes[:, 1] > 0.5)
     reid = normalise_columns(np.array(outputs["id"][0].reshape(outputs["id"].shape[1], -1),
                                       dtype=np.float32))

@@ -19,6 +19,17 @@ VAN, TRUCK, BUS = 5, 6, 9
 AmcDirection = Literal["both", "forward", "backward"]
 
 
+_BASELINE: dict[str, Any] = {"amc": False, "mtc": False, "motion_gate": True}
+#: preset name -> the fields it sets on top of the defaults (``TrackerConfig.preset``).
+PRESETS: dict[str, dict[str, Any]] = {
+    "amot": {},
+    "baseline": _BASELINE,
+    "fairmot": {**_BASELINE, "stage1_thresh": 0.4, "stage2_thresh": 0.5,
+                "unconfirmed_thresh": 0.7, "byte_low_stage": False, "stage2_lost": False,
+                "iou_plus_one": True},
+}
+
+
 def _default_low_by_class() -> dict[int, float | None]:
     # Released code: low stage > 0.1 for truck and bus, disabled (None) for van.
     return {TRUCK: 0.1, BUS: 0.1, VAN: None}
@@ -40,12 +51,40 @@ class TrackerConfig:
     Stage 2 (``stage2_thresh``): unmatched tracks vs remaining high dets by 1 - IoU.
     Stage 3 (``stage3_thresh``): remaining Tracked tracks vs low dets by 1 - IoU.
     Unconfirmed (``unconfirmed_thresh``): (1 - IoU) * C_AMC (1 - IoU with AMC off).
-    Duplicates: Tracked/Lost pairs with 1 - IoU < ``duplicate_thresh``; the longer-lived stays.
-    ``track_buffer`` frames at 30 fps, scaled by fps/30, before a Lost track is removed.
+    Duplicates: Tracked/Lost pairs with 1 - IoU < ``duplicate_thresh``: the one whose
+    last update came longer after its start (``frame_id - start_frame``, FairMOT/ByteTrack)
+    stays; on a tie the Tracked one goes.
+    ``track_buffer`` frames at 30 fps, scaled by fps/30 (``max_time_lost``): a Lost track last
+    updated on frame f can still be re-found on frame f + max_time_lost + 2 and is removed
+    after that frame's association if it was not. That is what FairMOT/ByteTrack do: they
+    expire after association, and their list bookkeeping keeps a track marked removed in
+    the Lost pool for one more frame (a track re-found on that frame is dropped the next
+    time it is lost; ``Tracker._expire``).
+    Unconfirmed tracks get no Kalman predict (FairMOT/ByteTrack predict only the
+    confirmed Tracked and Lost tracks); their IoU uses the last corrected box.
     MTC (SPEC §5): ``mtc_lambda_px`` image pixels between the ReID peak and the Kalman centre,
     ``mtc_overlap_iou`` (IoU with any current detection at or above it vetoes the
     continuation), ``mtc_min_history`` entries in a FIFO state buffer of ``mtc_buffer_size``
     frames whose last ``mtc_consecutive`` are consecutive frames.
+
+    Where the AMOT runtime deliberately differs from FairMOT's ``JDETracker.update`` (each
+    switch below gives FairMOT's behaviour when set as in ``preset("fairmot")``):
+
+    * ``byte_low_stage`` (True): BYTE's stage 3, Tracked tracks vs low detections. FairMOT
+      drops every detection at or below ``high_thresh`` before association (False).
+    * ``stage2_lost`` (True): Lost tracks take part in the IoU stage 2 (SPEC §4, the released
+      AMOT code). FairMOT and ByteTrack put only Tracked tracks there (False).
+    * ``per_class`` (True): association, duplicate removal and new tracks run per class,
+      as the released AMOT code does for VisDrone. FairMOT's tracker is class-agnostic
+      (False: one pool; a track keeps the class of the detection that started it).
+      IDs are unique across classes either way (one counter per tracker): the released AMOT
+      code numbers IDs per class (SPEC §6 rejects that); FairMOT's counter is global.
+    * ``iou_plus_one`` (False): IoU of boxes as continuous px. FairMOT/ByteTrack (and the
+      released AMOT code) compute IoU with ``cython_bbox``, which counts w = x2 - x1 + 1 and
+      h = y2 - y1 + 1 (True); used in stages 2/3, unconfirmed and duplicates, not in MTC.
+    * thresholds: FairMOT's stage 1 is 0.4 (``stage1_thresh``), its IoU stage 0.5
+      (``stage2_thresh``), its unconfirmed stage 1 - IoU with limit 0.7
+      (``unconfirmed_thresh``); the paper / released AMOT code use 0.6 / 0.8 / 0.5.
     """
 
     high_thresh: float = 0.4
@@ -70,6 +109,10 @@ class TrackerConfig:
     mtc_min_history: int = 10
     mtc_consecutive: int = 3
     mtc_buffer_size: int = 20
+    byte_low_stage: bool = True
+    stage2_lost: bool = True
+    per_class: bool = True
+    iou_plus_one: bool = False
 
     def __post_init__(self) -> None:
         self.validate()
@@ -86,14 +129,16 @@ class TrackerConfig:
         Kalman projection exceeds chi2_0.95(4 dof) = 9.4877, then 0.98 * C_App +
         0.02 * Mahalanobis^2; Hungarian with limit 0.6. Stages 2/3, unconfirmed and new-track
         rules are the same as AMOT's (the IoU-only forms).
+
+        ``"fairmot"``: the baseline with every deliberate difference from FairMOT's
+        ``JDETracker.update`` switched to FairMOT's rule (see the class docstring), run per
+        class: stage 1 limit 0.4, no low-detection stage, stage 2 on Tracked tracks only with
+        limit 0.5, unconfirmed limit 0.7, ``cython_bbox`` IoU. tests/fairmot_reference.py
+        checks it ID for ID against a literal re-implementation of FairMOT's loop.
         """
-        presets: dict[str, dict[str, Any]] = {
-            "amot": {},
-            "baseline": {"amc": False, "mtc": False, "motion_gate": True},
-        }
-        if name not in presets:
-            raise AmotError(f"unknown tracker preset {name!r} (choose from {', '.join(presets)})")
-        return cls.from_dict({**presets[name], **overrides})
+        if name not in PRESETS:
+            raise AmotError(f"unknown tracker preset {name!r} (choose from {', '.join(PRESETS)})")
+        return cls.from_dict({**PRESETS[name], **overrides})
 
     # --------------------------------------------------------------- (de)serialise
     def to_dict(self) -> dict[str, Any]:
@@ -169,7 +214,8 @@ class TrackerConfig:
                             "and mtc_consecutive")
 
     def max_time_lost(self, frame_rate: float) -> int:
-        """Frames a Lost track survives: ``int(frame_rate / 30 * track_buffer)`` (ByteTrack)."""
+        """``int(frame_rate / 30 * track_buffer)`` (FairMOT/ByteTrack's ``max_time_lost``);
+        a Lost track is re-findable up to max_time_lost + 2 frames after its last update."""
         return int(frame_rate / 30.0 * self.track_buffer)
 
     def low_thresh_for(self, cls_id: int) -> float | None:

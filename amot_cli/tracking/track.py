@@ -31,11 +31,13 @@ class Track:
     last_center_px (2,): centre of the last matched (or MTC-continued) box, image px (O_trk).
     history: FIFO of frame indices on which the track was updated (MTC state buffer).
     frame_id: last frame it was updated on (matched or continued); start_frame: first frame.
+    expired: it outlived the Lost buffer once (FairMOT's removed list, ``Tracker._expire``);
+    it is dropped the next time it is Lost at the end of a frame.
     """
 
     __slots__ = ("track_id", "cls", "state", "is_activated", "mean", "cov", "score",
                  "smooth_emb", "curr_emb", "last_center_px", "history", "frame_id",
-                 "start_frame", "tracklet_len", "continued")
+                 "start_frame", "tracklet_len", "continued", "expired")
 
     def __init__(self, track_id: int, cls: int, mean: NDArray[np.float64],
                  cov: NDArray[np.float64], score: float, emb: NDArray[np.float32],
@@ -56,6 +58,7 @@ class Track:
         self.start_frame = frame_id
         self.tracklet_len = 0
         self.continued = False
+        self.expired = False
 
     # ------------------------------------------------------------------ queries
     @property

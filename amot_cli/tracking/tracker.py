@@ -1,12 +1,14 @@
 """The AMOT tracker: per-class three-stage BYTE association with the AMC cost, then MTC.
 
-Per frame (``Tracker.update``): expire old Lost tracks; Kalman-predict all tracks at once;
-one response matmul per direction for all classes (forward: track queries over E^t;
-backward: high-detection embeddings over E^{t-1}, kept from the previous call); then per
-class: stage 1 (C_uni or C_App) -> stage 2 (1 - IoU, high) -> stage 3 (1 - IoU, low) ->
-unconfirmed; then MTC on the unmatched Tracked tracks of all classes, one batched Kalman
-correction of every match, new tracks, duplicate removal. IDs come from a counter owned by
-the instance, unique across classes.
+Per frame (``Tracker.update``): Kalman-predict the confirmed tracks at once (unconfirmed
+ones are not predicted, as in FairMOT/ByteTrack); one response matmul per direction for all
+classes (forward: track queries over E^t; backward: high-detection embeddings over E^{t-1},
+kept from the previous call); then per class (or in one pool, ``per_class=False``): stage 1
+(C_uni or C_App) -> stage 2 (1 - IoU, high) -> stage 3 (1 - IoU, low) -> unconfirmed; then
+MTC on the unmatched Tracked tracks of all classes, one batched Kalman correction of every
+match, removal of unmatched unconfirmed and expired Lost tracks, new tracks, duplicate
+removal -- FairMOT's order. IDs come from a counter owned by the instance, unique across
+classes.
 """
 from __future__ import annotations
 
@@ -89,13 +91,16 @@ class Tracker:
                image_hw: tuple[int, int] | None = None) -> TrackedObjects:
         cfg, self.frame_id = self.config, self.frame_id + 1
         self.last_timings = dict.fromkeys(STEPS, 0.0)
-        with self._clock("bookkeeping"):
-            self.tracks = [t for t in self.tracks if not self._expired(t)]
         f = self._stack(detections, reid)
-        classes = np.unique(np.concatenate([f.t_cls, detections.classes.astype(np.int32)]))
-        per_class = [self._associate_class(f, int(c)) for c in classes]
+        d_cls = detections.classes.astype(np.int32)
+        if cfg.per_class:
+            classes = np.unique(np.concatenate([f.t_cls, d_cls]))
+            groups = [(np.flatnonzero(f.t_cls == c), np.flatnonzero(d_cls == c)) for c in classes]
+        else:
+            groups = [(np.arange(len(f.tracks)), np.arange(len(detections)))]
+        per_group = [self._associate(f, trk, det) for trk, det in groups]
         matches, left_tracked, left_unconf, new = (
-            np.concatenate([p[k] for p in per_class] or [np.zeros(0, np.intp)]).astype(np.intp)
+            np.concatenate([p[k] for p in per_group] or [np.zeros(0, np.intp)]).astype(np.intp)
             for k in range(4))
         self._continue_or_lose(f, left_tracked, reid, image_hw)
         with self._clock("kalman"):
@@ -103,24 +108,29 @@ class Tracker:
         with self._clock("bookkeeping"):
             for k in left_unconf:
                 f.tracks[k].mark_removed()
+            self._expire(f.t_state == TrackState.Lost)
             self._start_tracks(detections, new)
             self._remove_duplicates()
             self._prev_reid = reid
             return self._outputs()
 
-    def _associate_class(self, f: _Frame, cls: int) -> tuple[Idx, Idx, Idx, Idx]:
-        """Stages 1-3 + unconfirmed for one class. Returns (matches (K, 2) track/det rows,
-        unmatched confirmed Tracked tracks, unmatched unconfirmed tracks, new-track dets)."""
+    def _associate(self, f: _Frame, trk: Idx, det: Idx) -> tuple[Idx, Idx, Idx, Idx]:
+        """Stages 1-3 + unconfirmed for one group of track rows ``trk`` and detection rows
+        ``det`` (one class, or everything with ``per_class=False``). Returns (matches (K, 2)
+        track/det rows, unmatched confirmed Tracked tracks, unmatched unconfirmed tracks,
+        new-track dets)."""
         cfg, score = self.config, f.dets.scores
-        trk = np.flatnonzero(f.t_cls == cls)
-        det = np.flatnonzero(f.dets.classes == cls)
         high = det[score[det] > cfg.high_thresh]
-        low_thr = cfg.low_thresh_for(cls)
-        low = det[(score[det] > low_thr) & (score[det] <= cfg.high_thresh)] \
-            if low_thr is not None else det[:0]
+        low = det[:0]
+        if cfg.byte_low_stage:
+            low_thr = np.array([np.inf if (v := cfg.low_thresh_for(int(c))) is None else v
+                                for c in f.dets.classes[det]], np.float64).reshape(-1)
+            low = det[(score[det] > low_thr) & (score[det] <= cfg.high_thresh)]
         m1, trk_left, high = self._match(f, self._stage1_cost, trk[f.t_activated[trk]], high,
                                          cfg.stage1_thresh)
-        m2, trk_left, high = self._match(f, self._iou_cost, trk_left, high, cfg.stage2_thresh)
+        tracked = trk_left[f.t_state[trk_left] == TrackState.Tracked]
+        m2, trk_left, high = self._match(f, self._iou_cost, trk_left if cfg.stage2_lost
+                                         else tracked, high, cfg.stage2_thresh)
         tracked = trk_left[f.t_state[trk_left] == TrackState.Tracked]
         m3, tracked, _ = self._match(f, self._iou_cost, tracked, low, cfg.stage3_thresh)
         m4, unconf, high = self._match(f, self._unconfirmed_cost, trk[~f.t_activated[trk]],
@@ -144,7 +154,17 @@ class Tracker:
         return cost
 
     def _iou_cost(self, f: _Frame, r: Idx, c: Idx) -> NDArray[np.float64]:
-        return 1.0 - costs.iou_matrix(f.t_boxes[r], f.dets.boxes_xyxy[c])
+        return 1.0 - self._iou(f.t_boxes[r], f.dets.boxes_xyxy[c])
+
+    def _iou(self, a_xyxy: NDArray[np.floating], b_xyxy: NDArray[np.floating]
+             ) -> NDArray[np.float64]:
+        """(M, 4) x (N, 4) -> (M, N) IoU; ``iou_plus_one``: cython_bbox's w = x2 - x1 + 1
+        convention, which is the continuous IoU of the boxes grown by 1 px right and down."""
+        if not self.config.iou_plus_one:
+            return costs.iou_matrix(a_xyxy, b_xyxy)
+        grow = np.array([0.0, 0.0, 1.0, 1.0])
+        return costs.iou_matrix(np.asarray(a_xyxy, np.float64).reshape(-1, 4) + grow,
+                                np.asarray(b_xyxy, np.float64).reshape(-1, 4) + grow)
 
     def _unconfirmed_cost(self, f: _Frame, r: Idx, c: Idx) -> NDArray[np.float64]:
         return costs.unconfirmed_cost(self._iou_cost(f, r, c), self._amc(f, r, c))
@@ -178,8 +198,11 @@ class Tracker:
             means = np.stack([t.mean for t in tracks]) if tracks else np.zeros((0, 8))
             covs = np.stack([t.cov for t in tracks]) if tracks else np.zeros((0, 8, 8))
             state = np.array([t.state for t in tracks], np.int8)
+            activated = np.array([t.is_activated for t in tracks], bool)
             means[state != TrackState.Tracked, 7] = 0.0   # ByteTrack: freeze dh when lost
-            means, covs = kalman.predict(means, covs)
+            # FairMOT/ByteTrack predict the confirmed pool only; unconfirmed tracks keep the
+            # state of their last correction (and are corrected from it when matched)
+            means[activated], covs[activated] = kalman.predict(means[activated], covs[activated])
             t_boxes = kalman.xyah_to_xyxy(means) if tracks else np.zeros((0, 4))
         with self._clock("bookkeeping"):
             t_otrk = np.array([t.last_center_px if s == TrackState.Tracked else m[:2]
@@ -201,7 +224,7 @@ class Tracker:
         for t, m, c in zip(tracks, means, covs):
             t.mean, t.cov = m, c
         return _Frame(tracks, means, covs, t_boxes, np.array([t.cls for t in tracks], np.int32),
-                      state, np.array([t.is_activated for t in tracks], bool), smooth, t_otrk,
+                      state, activated, smooth, t_otrk,
                       dets, d_centers, fwd, bwd_px)
 
     def _continue_or_lose(self, f: _Frame, left: Idx, reid: ReidFrame | None,
@@ -254,26 +277,45 @@ class Tracker:
                                      self.config.mtc_buffer_size))
             self._next_id += 1
 
+    def _expire(self, lost_before: NDArray[np.bool_]) -> None:
+        """Lost-track expiry after association, with FairMOT/ByteTrack's list bookkeeping.
+
+        lost_before (T,) bool: the frame's tracks that were Lost before it. There, a Lost
+        track with frame_id - last update > max_time_lost is put on the removed list, but
+        the Lost list is cleaned against that list *before* it is extended, so the track
+        stays in the next frame's stage-1 pool; once on the removed list, a track that is
+        Lost at the end of any later frame is dropped (a track re-found in that extra frame
+        is thus dropped the next time it is lost). ``Track.expired`` is that removed-list
+        mark."""
+        for t in self.tracks:
+            if t.state == TrackState.Lost and t.expired:
+                t.mark_removed()
+        for k in np.flatnonzero(lost_before):
+            t = self.tracks[k]
+            if t.state == TrackState.Lost and self.frame_id - t.frame_id > self.max_time_lost:
+                t.expired = True
+
     def _remove_duplicates(self) -> None:
-        """Tracked vs Lost of the same class with 1 - IoU < duplicate_thresh: the one that
-        has lived longer (frame_id - start_frame) stays, the other is dropped."""
+        """Tracked vs Lost (of the same class if ``per_class``) with 1 - IoU <
+        duplicate_thresh: the one with the longer span from its start to its last update
+        (``t.frame_id - t.start_frame``, FairMOT's ``remove_duplicate_stracks``) stays, the
+        other is dropped; on a tie the Tracked one is dropped, as there."""
         self.tracks = [t for t in self.tracks if t.state != TrackState.Removed]
         tracked = [t for t in self.tracks if t.state == TrackState.Tracked]
         lost = [t for t in self.tracks if t.state == TrackState.Lost]
         if not tracked or not lost:
             return
-        dist = 1.0 - costs.iou_matrix(np.stack([t.box_xyxy for t in tracked]),
-                                      np.stack([t.box_xyxy for t in lost]))
+        dist = 1.0 - self._iou(np.stack([t.box_xyxy for t in tracked]),
+                               np.stack([t.box_xyxy for t in lost]))
         same = np.array([t.cls for t in tracked])[:, None] == np.array([t.cls for t in lost])
+        if not self.config.per_class:
+            same[:] = True
         drop: set[int] = set()
         for p, q in zip(*np.nonzero((dist < self.config.duplicate_thresh) & same)):
             a, b = tracked[p], lost[q]
-            older_a = self.frame_id - a.start_frame > self.frame_id - b.start_frame
-            drop.add(id(b) if older_a else id(a))
+            a_longer = a.frame_id - a.start_frame > b.frame_id - b.start_frame
+            drop.add(id(b) if a_longer else id(a))
         self.tracks = [t for t in self.tracks if id(t) not in drop]
-
-    def _expired(self, t: Track) -> bool:
-        return t.state == TrackState.Lost and self.frame_id - t.frame_id > self.max_time_lost
 
     def _outputs(self) -> TrackedObjects:
         out = [t for t in self.tracks if t.state == TrackState.Tracked and t.is_activated]
