@@ -35,9 +35,11 @@ def test_baseline_preset_and_overrides():
 def test_fairmot_preset_is_the_baseline_with_fairmots_rules():
     b, f = TrackerConfig.preset("baseline"), TrackerConfig.preset("fairmot")
     assert b.byte_low_stage and b.stage2_lost and b.per_class and not b.iou_plus_one
+    assert b.output_box == TrackerConfig.preset("amot").output_box == "detection"
     diff = {k: v for k, v in f.to_dict().items() if b.to_dict()[k] != v}
     assert diff == {"stage1_thresh": 0.4, "stage2_thresh": 0.5, "unconfirmed_thresh": 0.7,
-                    "byte_low_stage": False, "stage2_lost": False, "iou_plus_one": True}
+                    "byte_low_stage": False, "stage2_lost": False, "iou_plus_one": True,
+                    "output_box": "kalman"}
 
 
 def test_yaml_preset_plus_overrides_and_round_trip(tmp_path):
@@ -62,6 +64,7 @@ def test_yaml_preset_plus_overrides_and_round_trip(tmp_path):
     ({"high_thresh": 1.5}, "high_thresh"),
     ({"cost_form": 4}, "cost_form"),
     ({"amc_direction": "sideways"}, "amc_direction"),
+    ({"output_box": "centre"}, "output_box"),
     ({"low_thresh_by_class": {"car": 0.1}}, "low_thresh_by_class"),
     ({"low_thresh_by_class": {6: 2.0}}, "low_thresh_by_class"),
     ({"preset": "nope"}, "preset"),

@@ -24,10 +24,12 @@ def _baseline(**kw) -> Tracker:
 def test_a_camera_jump_amot_keeps_ids_baseline_loses_them():
     gt = linear_gt(GRID, [(1.0, 0.5)] * len(GRID), 20, jumps={11: (60.0, 0.0)})
     scene = build_scene(gt)
-    # identity counting at IoU >= 0.1: the output is the Kalman-corrected box (ByteTrack /
-    # FairMOT), which lags ~20 px behind a 60-px jump on the jump frame itself
-    amot = assign_gt(scene, run(_amot(), scene), min_iou=0.1)
-    base = assign_gt(scene, run(_baseline(), scene), min_iou=0.1)
+    # the output is the matched detection's box (the released AMOT code), so the jump frame
+    # counts at IoU 0.5 too; a Kalman-corrected box would lag ~20 px behind the 60-px jump
+    amot = assign_gt(scene, run(_amot(), scene))
+    base = assign_gt(scene, run(_baseline(), scene))
+    lagging = assign_gt(scene, run(_amot(output_box="kalman"), scene))
+    assert len(lagging[10]) < len(GRID) // 2
     # every object, every frame from 2 on (frame 1 starts the tracks), one id throughout
     assert all(len(m) == len(GRID) for m in amot[1:])
     assert all(len(ids) == 1 for ids in track_ids_per_gt(amot).values())
@@ -147,3 +149,27 @@ def test_mtc_track_leaving_the_image_is_removed():
     run(without, scene)
     assert {tr.track_id for tr in with_hw.tracks} == {2}
     assert {tr.track_id: tr.state for tr in without.tracks}[1] == TrackState.Lost
+
+
+@pytest.mark.parametrize("preset", ["amot", "baseline"])
+def test_output_box_is_the_matched_detection_unless_kalman_is_asked(preset):
+    gt = linear_gt([(100.0, 100.0), (300.0, 200.0)], [(2.0, 1.0), (1.0, 0.0)], 25)
+    scene = build_scene(gt, SceneOptions(box_noise_px=0.5, missing={(15, 1), (16, 1)}))
+    det_t, kal_t = (Tracker(TrackerConfig.preset(preset, output_box=m)) for m in ("detection", "kalman"))
+    continued = 0
+    for k, s in enumerate(scene):
+        d, kf = det_t.update(s.dets, s.reid), kal_t.update(s.dets, s.reid)
+        assert d.ids.tolist() == kf.ids.tolist()      # the box choice changes no decision
+        for i, tid in enumerate(d.ids.tolist()):
+            if d.is_continued[i]:                      # MTC (amot, frames 15-16): Kalman box
+                np.testing.assert_allclose(d.boxes_xyxy[i], kf.boxes_xyxy[i])
+                continued += 1
+                continue
+            # the box of this frame's detection of the same object, to float32 precision
+            diff = np.abs(s.dets.boxes_xyxy - d.boxes_xyxy[i]).max(axis=1)
+            assert diff.min() < 1e-4
+            track = next(t for t in kal_t.tracks if t.track_id == tid)
+            np.testing.assert_allclose(kf.boxes_xyxy[i], track.box_xyxy, atol=1e-3)
+            if k >= 2:                                # Kalman-corrected: not the raw detection
+                assert np.abs(s.dets.boxes_xyxy - kf.boxes_xyxy[i]).max(axis=1).min() > 1e-2
+    assert continued == (2 if preset == "amot" else 0)

@@ -17,6 +17,7 @@ from amot_cli.errors import AmotError
 VAN, TRUCK, BUS = 5, 6, 9
 
 AmcDirection = Literal["both", "forward", "backward"]
+OutputBox = Literal["detection", "kalman"]
 
 
 _BASELINE: dict[str, Any] = {"amc": False, "mtc": False, "motion_gate": True}
@@ -26,7 +27,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "baseline": _BASELINE,
     "fairmot": {**_BASELINE, "stage1_thresh": 0.4, "stage2_thresh": 0.5,
                 "unconfirmed_thresh": 0.7, "byte_low_stage": False, "stage2_lost": False,
-                "iou_plus_one": True},
+                "iou_plus_one": True, "output_box": "kalman"},
 }
 
 
@@ -67,6 +68,15 @@ class TrackerConfig:
     continuation), ``mtc_min_history`` entries in a FIFO state buffer of ``mtc_buffer_size``
     frames whose last ``mtc_consecutive`` are consecutive frames.
 
+    Output boxes (``output_box``): ``"detection"`` -- a matched track outputs the box of the
+    detection it was matched to on this frame, an MTC-continued one its Kalman prediction:
+    what the released AMOT code writes (``track.curr_tlwh``); ``"kalman"`` -- the Kalman
+    state after the correction, as FairMOT and ByteTrack write (``track.tlwh``). Kalman boxes
+    lag behind camera jumps and keep the aspect ratio a track was started with for dozens
+    of frames (its process noise is 1e-2 / 1e-5), which costs false positives wherever a
+    tracker keeps a track the box of which the Kalman filter cannot follow
+    (benchmarks/fp_sources.py).
+
     Where the AMOT runtime deliberately differs from FairMOT's ``JDETracker.update`` (each
     switch below gives FairMOT's behaviour when set as in ``preset("fairmot")``):
 
@@ -82,6 +92,7 @@ class TrackerConfig:
     * ``iou_plus_one`` (False): IoU of boxes as continuous px. FairMOT/ByteTrack (and the
       released AMOT code) compute IoU with ``cython_bbox``, which counts w = x2 - x1 + 1 and
       h = y2 - y1 + 1 (True); used in stages 2/3, unconfirmed and duplicates, not in MTC.
+    * ``output_box`` (``"detection"``, above): FairMOT outputs Kalman boxes (``"kalman"``).
     * thresholds: FairMOT's stage 1 is 0.4 (``stage1_thresh``), its IoU stage 0.5
       (``stage2_thresh``), its unconfirmed stage 1 - IoU with limit 0.7
       (``unconfirmed_thresh``); the paper / released AMOT code use 0.6 / 0.8 / 0.5.
@@ -113,6 +124,7 @@ class TrackerConfig:
     stage2_lost: bool = True
     per_class: bool = True
     iou_plus_one: bool = False
+    output_box: OutputBox = "detection"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -201,6 +213,9 @@ class TrackerConfig:
         if self.amc_direction not in ("both", "forward", "backward"):
             raise AmotError(f"tracker config amc_direction={self.amc_direction!r} must be "
                             "'both', 'forward' or 'backward'")
+        if self.output_box not in ("detection", "kalman"):
+            raise AmotError(f"tracker config output_box={self.output_box!r} must be "
+                            "'detection' or 'kalman'")
         if self.cost_form not in (1, 2, 3):
             raise AmotError(f"tracker config cost_form={self.cost_form} must be 1, 2 or 3")
         for key in ("sigma", "mtc_lambda_px"):

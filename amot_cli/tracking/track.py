@@ -15,6 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 
+#: ``Track.last_stage``: how the track got its box on its last update (diagnostics).
+STAGE_NEW, STAGE_MTC, STAGE_1, STAGE_2, STAGE_3, STAGE_UNCONFIRMED = -1, 0, 1, 2, 3, 4
+
+
 class TrackState(IntEnum):
     New = 0
     Tracked = 1
@@ -33,16 +37,19 @@ class Track:
     frame_id: last frame it was updated on (matched or continued); start_frame: first frame.
     expired: it outlived the Lost buffer once (FairMOT's removed list, ``Tracker._expire``);
     it is dropped the next time it is Lost at the end of a frame.
+    last_stage: ``STAGE_*`` of its last update (new, MTC continuation, association stage).
+    det_box_xyxy (4,): box of the last detection it was started or matched with, image px.
     """
 
     __slots__ = ("track_id", "cls", "state", "is_activated", "mean", "cov", "score",
                  "smooth_emb", "curr_emb", "last_center_px", "history", "frame_id",
-                 "start_frame", "tracklet_len", "continued", "expired")
+                 "start_frame", "tracklet_len", "continued", "expired", "last_stage",
+                 "det_box_xyxy")
 
     def __init__(self, track_id: int, cls: int, mean: NDArray[np.float64],
                  cov: NDArray[np.float64], score: float, emb: NDArray[np.float32],
                  center_px: NDArray[np.floating], frame_id: int, activated: bool,
-                 buffer_size: int) -> None:
+                 buffer_size: int, det_box_xyxy: NDArray[np.floating] | None = None) -> None:
         self.track_id = track_id
         self.cls = int(cls)
         self.state = TrackState.Tracked
@@ -59,6 +66,9 @@ class Track:
         self.tracklet_len = 0
         self.continued = False
         self.expired = False
+        self.last_stage = STAGE_NEW
+        self.det_box_xyxy = (np.asarray(det_box_xyxy, dtype=np.float64) if det_box_xyxy is not None
+                             else self.box_xyxy)
 
     # ------------------------------------------------------------------ queries
     @property
@@ -84,7 +94,8 @@ class Track:
     # ----------------------------------------------------------------- updates
     def apply_match(self, mean: NDArray[np.float64], cov: NDArray[np.float64], score: float,
                     emb: NDArray[np.float32], center_px: NDArray[np.floating], frame_id: int,
-                    alpha: float) -> None:
+                    alpha: float, stage: int = STAGE_1,
+                    det_box_xyxy: NDArray[np.floating] | None = None) -> None:
         """Kalman-corrected state + detection: update (Tracked) or re-activate (Lost)."""
         reactivated = self.state != TrackState.Tracked
         self.mean, self.cov = mean, cov
@@ -97,6 +108,9 @@ class Track:
         self.state = TrackState.Tracked
         self.is_activated = True
         self.continued = False
+        self.last_stage = stage
+        self.det_box_xyxy = (np.asarray(det_box_xyxy, dtype=np.float64) if det_box_xyxy is not None
+                             else self.box_xyxy)
 
     def apply_continuation(self, frame_id: int) -> None:
         """MTC: stays Tracked on its Kalman prediction (no measurement update, no new
@@ -105,6 +119,7 @@ class Track:
         self.frame_id = frame_id
         self.last_center_px = self.mean[:2].astype(np.float64).copy()
         self.continued = True
+        self.last_stage = STAGE_MTC
 
     def update_embedding(self, emb: NDArray[np.float32], alpha: float) -> None:
         e = np.asarray(emb, dtype=np.float32)

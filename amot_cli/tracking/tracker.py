@@ -25,7 +25,8 @@ from amot_cli.tracking import costs, kalman
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.mtc import CONTINUE, REMOVE, mtc_decide
 from amot_cli.tracking.response import Peaks, response_peaks
-from amot_cli.tracking.track import Track, TrackState
+from amot_cli.tracking.track import (STAGE_1, STAGE_2, STAGE_3, STAGE_UNCONFIRMED, Track,
+                                     TrackState)
 
 Idx = NDArray[np.intp]
 STEPS = ("kalman", "responses", "costs", "lapjv", "mtc", "bookkeeping")
@@ -35,7 +36,8 @@ STEPS = ("kalman", "responses", "costs", "lapjv", "mtc", "bookkeeping")
 class TrackedObjects:
     """Confirmed Tracked tracks output for one frame (M rows).
 
-    ids (M,) int64 (>= 1), boxes_xyxy (M, 4) float32 image px (Kalman boxes), scores (M,)
+    ids (M,) int64 (>= 1), boxes_xyxy (M, 4) float32 image px (the matched detection's box,
+    or the Kalman box: ``TrackerConfig.output_box``; MTC-continued: Kalman), scores (M,)
     float32 (last matched detection score), classes (M,) int32 VisDrone ids,
     is_continued (M,) bool: True where the box is an MTC-propagated Kalman prediction.
     """
@@ -104,7 +106,7 @@ class Tracker:
             for k in range(4))
         self._continue_or_lose(f, left_tracked, reid, image_hw)
         with self._clock("kalman"):
-            self._apply_matches(f, matches.reshape(-1, 2))
+            self._apply_matches(f, matches.reshape(-1, 3))
         with self._clock("bookkeeping"):
             for k in left_unconf:
                 f.tracks[k].mark_removed()
@@ -116,9 +118,9 @@ class Tracker:
 
     def _associate(self, f: _Frame, trk: Idx, det: Idx) -> tuple[Idx, Idx, Idx, Idx]:
         """Stages 1-3 + unconfirmed for one group of track rows ``trk`` and detection rows
-        ``det`` (one class, or everything with ``per_class=False``). Returns (matches (K, 2)
-        track/det rows, unmatched confirmed Tracked tracks, unmatched unconfirmed tracks,
-        new-track dets)."""
+        ``det`` (one class, or everything with ``per_class=False``). Returns (matches (K, 3)
+        track row, det row, ``track.STAGE_*`` code; unmatched confirmed Tracked tracks,
+        unmatched unconfirmed tracks, new-track dets)."""
         cfg, score = self.config, f.dets.scores
         high = det[score[det] > cfg.high_thresh]
         low = det[:0]
@@ -136,7 +138,9 @@ class Tracker:
         m4, unconf, high = self._match(f, self._unconfirmed_cost, trk[~f.t_activated[trk]],
                                        high, cfg.unconfirmed_thresh)
         new = high[score[high] >= cfg.new_track_thresh]
-        return np.concatenate([m1, m2, m3, m4]), tracked, unconf, new
+        stages = np.concatenate([np.full(len(m), code) for m, code in (
+            (m1, STAGE_1), (m2, STAGE_2), (m3, STAGE_3), (m4, STAGE_UNCONFIRMED))])
+        return np.column_stack([np.concatenate([m1, m2, m3, m4]), stages]), tracked, unconf, new
 
     # ------------------------------------------------------------------ costs
     def _stage1_cost(self, f: _Frame, r: Idx, c: Idx) -> NDArray[np.float64]:
@@ -253,16 +257,18 @@ class Tracker:
                     t.mark_lost()
 
     def _apply_matches(self, f: _Frame, pairs: Idx) -> None:
-        """One batched Kalman correction for every match of the frame, then per-track state."""
+        """One batched Kalman correction for every match of the frame, then per-track state.
+        pairs (K, 3): track row, detection row, stage code."""
         if len(pairs) == 0:
             return
-        ti, di = pairs[:, 0], pairs[:, 1]
+        ti, di, stage = pairs[:, 0], pairs[:, 1], pairs[:, 2]
         z = kalman.xyxy_to_xyah(f.dets.boxes_xyxy[di])
         means, covs = kalman.update(f.means[ti], f.covs[ti], z)
         emb, score = f.dets.embeddings, f.dets.scores
         for k, (t, d) in enumerate(zip(ti, di)):
             f.tracks[t].apply_match(means[k], covs[k], score[d], emb[d], f.d_centers[d],
-                                    self.frame_id, self.config.ema_alpha)
+                                    self.frame_id, self.config.ema_alpha, int(stage[k]),
+                                    f.dets.boxes_xyxy[d])
 
     def _start_tracks(self, dets: Detections, idx: Idx) -> None:
         if len(idx) == 0:
@@ -274,7 +280,7 @@ class Tracker:
             self.tracks.append(Track(self._next_id, int(dets.classes[d]), means[k], covs[k],
                                      float(dets.scores[d]), dets.embeddings[d], centers[k],
                                      self.frame_id, self.frame_id == 1,
-                                     self.config.mtc_buffer_size))
+                                     self.config.mtc_buffer_size, b[k]))
             self._next_id += 1
 
     def _expire(self, lost_before: NDArray[np.bool_]) -> None:
@@ -319,7 +325,9 @@ class Tracker:
 
     def _outputs(self) -> TrackedObjects:
         out = [t for t in self.tracks if t.state == TrackState.Tracked and t.is_activated]
-        boxes = np.array([t.box_xyxy for t in out], np.float32).reshape(-1, 4)
+        kalman = self.config.output_box == "kalman"
+        boxes = np.array([t.box_xyxy if kalman or t.continued else t.det_box_xyxy for t in out],
+                         np.float32).reshape(-1, 4)
         return TrackedObjects(np.array([t.track_id for t in out], np.int64), boxes,
                               np.array([t.score for t in out], np.float32),
                               np.array([t.cls for t in out], np.int32),
