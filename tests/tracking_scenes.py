@@ -12,6 +12,7 @@ A detection's embedding is the map vector at its centre cell (as in the JDE deco
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +46,7 @@ class SceneOptions:
     size_wh: tuple[int, int] = (640, 384)
     score: float = 0.8
     box_noise_px: float = 0.3
+    box_noise_rel: float = 0.0       # extra corner noise, std as a fraction of the box w / h
     emb_noise: float = 0.01
     lookalikes: list[tuple[int, int]] = field(default_factory=list)   # (id, twin id)
     lookalike_cos: float = 0.95
@@ -92,6 +94,11 @@ def synth_gt(seed: int = 1, num_frames: int = 60, size_wh: tuple[int, int] = (12
 
 
 def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFrame]:
+    return list(iter_scene(gt, opt))
+
+
+def iter_scene(gt: list[Gt], opt: SceneOptions | None = None) -> Iterator[SceneFrame]:
+    """``build_scene`` one frame at a time (a 1280x720 map is 57600 x dim floats a frame)."""
     opt = opt or SceneOptions()
     rng = np.random.default_rng(opt.seed)
     w, h = opt.size_wh
@@ -102,7 +109,6 @@ def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFram
     for a, b in opt.lookalikes:   # twin: cos(vec[a], vec[b]) = lookalike_cos
         ortho = _unit(vec[b] - (vec[b] @ vec[a]) * vec[a])
         vec[b] = opt.lookalike_cos * vec[a] + np.sqrt(1 - opt.lookalike_cos ** 2) * ortho
-    frames = []
     for g in gt:
         emap = np.roll(base, int(rng.integers(0, mh * mw)), axis=1)
         reg = np.full((2, mh * mw), 0.5, np.float32)
@@ -125,6 +131,8 @@ def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFram
             if not inside or (g.frame, oid) in opt.missing or (g.frame, oid) in opt.hidden:
                 continue
             nb = np.array([x, y, x + bw, y + bh]) + opt.box_noise_px * rng.standard_normal(4)
+            if opt.box_noise_rel:
+                nb = nb + opt.box_noise_rel * np.array([bw, bh, bw, bh]) * rng.standard_normal(4)
             boxes.append(nb)
             scores.append(opt.scores.get((g.frame, oid), opt.score))
             classes.append(cls)
@@ -142,8 +150,7 @@ def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFram
                           np.array(scores, np.float32), np.array(classes, np.int32),
                           np.array(embs, np.float32).reshape(-1, opt.dim))
         reid = ReidFrame(np.ascontiguousarray(emap), reg, (mh, mw), STRIDE)
-        frames.append(SceneFrame(g, dets, reid, np.array(det_ids, np.int64)))
-    return frames
+        yield SceneFrame(g, dets, reid, np.array(det_ids, np.int64))
 
 
 def run(tracker: Tracker, scene: list[SceneFrame], with_reid: bool = True,

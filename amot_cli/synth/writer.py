@@ -18,7 +18,7 @@ from amot_cli.errors import AmotError
 from amot_cli.io.mot_text import MotTable, write_mot
 from amot_cli.io.video_writer import H264Writer
 from amot_cli.synth.presets import SceneConfig, get_preset
-from amot_cli.synth.scene import SyntheticScene
+from amot_cli.synth.scene import SynthFrame, SyntheticScene
 
 SEQINFO = """[Sequence]
 name={name}
@@ -49,6 +49,20 @@ class WrittenSequence:
     video: Path | None
 
 
+def gt_rows(f: SynthFrame, min_visibility: float) -> MotTable:
+    """One frame's gt.txt rows: its N objects (flag 1 where visibility >= min_visibility,
+    else 0) and then its K ignored regions (id -1, class 0, flag 0)."""
+    n, k = len(f.ids), len(f.ignore_xywh)
+    return MotTable(
+        frames=np.full(n + k, f.frame, np.int32),
+        ids=np.concatenate([f.ids, np.full(k, -1)]).astype(np.int32),
+        boxes_xywh=np.concatenate([f.boxes_xywh, f.ignore_xywh]).astype(np.float64),
+        scores=np.concatenate([(f.visibility >= min_visibility).astype(np.float32),
+                               np.zeros(k, np.float32)]),
+        classes=np.concatenate([f.classes, np.zeros(k, np.int64)]).astype(np.int32),
+        visibility=np.concatenate([f.visibility, np.ones(k, np.float32)]).astype(np.float32))
+
+
 def write_sequence(out_dir: Path, name: str, cfg: SceneConfig, scene_seed: int, frames: int,
                    size: tuple[int, int], fps: float, video: bool, overwrite: bool) -> WrittenSequence:
     final = out_dir / name
@@ -68,15 +82,7 @@ def write_sequence(out_dir: Path, name: str, cfg: SceneConfig, scene_seed: int, 
                         [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_q])
             if writer is not None:
                 writer.write(f.image_bgr)
-            n, k = len(f.ids), len(f.ignore_xywh)
-            rows.append(MotTable(
-                frames=np.full(n + k, f.frame, np.int32),
-                ids=np.concatenate([f.ids, np.full(k, -1)]).astype(np.int32),
-                boxes_xywh=np.concatenate([f.boxes_xywh, f.ignore_xywh]).astype(np.float64),
-                scores=np.concatenate([(f.visibility >= cfg.min_visibility).astype(np.float32),
-                                       np.zeros(k, np.float32)]),
-                classes=np.concatenate([f.classes, np.zeros(k, np.int64)]).astype(np.int32),
-                visibility=np.concatenate([f.visibility, np.ones(k, np.float32)]).astype(np.float32)))
+            rows.append(gt_rows(f, cfg.min_visibility))
         gt = MotTable.concat(rows)
         write_mot(tmp / "gt" / "gt.txt", gt, kind="gt")
         (tmp / "seqinfo.ini").write_text(SEQINFO.format(name=name, fps=fps, frames=frames,
