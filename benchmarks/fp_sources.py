@@ -222,7 +222,7 @@ def attribute(seq: OracleSeq, table: MotTable, records: list[FrameRecord],
     fp = clear_fp_rows(seq.bench.gt, table)
     cats = dict.fromkeys(CATEGORIES, 0)
     off_by_stage: dict[str, int] = {}
-    off_reactivated = off_jump = off_size = 0
+    off_reactivated = off_jump = off_size = mtc_border = 0
     outputs_by_stage: dict[str, int] = {}
     gt_by_frame = {g.frame: g for g in seq.gt_frames}
     row = 0
@@ -233,8 +233,14 @@ def attribute(seq: OracleSeq, table: MotTable, records: list[FrameRecord],
             outputs_by_stage[st] = outputs_by_stage.get(st, 0) + 1
             if not fp[row + k]:
                 continue
+            xywh = table.boxes_xywh[row + k]
             if rec.continued[k]:
                 cats["mtc"] += 1
+                # the released AMOT code removes an MTC candidate whose box crosses the image
+                # border by 3 px; ours only when the box centre has left the image
+                w_img, h_img = SIZE_WH
+                mtc_border += bool(xywh[0] <= -3 or xywh[1] <= -3 or xywh[0] + xywh[2] >= w_img + 3
+                                   or xywh[1] + xywh[3] >= h_img + 3)
                 continue
             d = rec.det_row[k]
             oid = int(det_ids[d])
@@ -245,7 +251,6 @@ def attribute(seq: OracleSeq, table: MotTable, records: list[FrameRecord],
             gi = int(np.flatnonzero(g.ids == oid)[0])
             x, y, w, h = g.boxes_xywh[gi]
             gt_xyxy = np.array([[x, y, x + w, y + h]])
-            xywh = table.boxes_xywh[row + k]
             out_xyxy = np.r_[xywh[:2], xywh[:2] + xywh[2:]][None]
             if seq.visibility[(frame, oid)] < 0.25:
                 cats["unevaluated"] += 1
@@ -266,7 +271,8 @@ def attribute(seq: OracleSeq, table: MotTable, records: list[FrameRecord],
         row += m
     return {"fp_rows": int(fp.sum()), "categories": cats, "box_off_by_stage": off_by_stage,
             "box_off_reactivated": off_reactivated, "box_off_jump_over_20px": off_jump,
-            "box_off_by_size": off_size, "outputs_by_stage": outputs_by_stage}
+            "box_off_by_size": off_size, "mtc_across_border": mtc_border,
+            "outputs_by_stage": outputs_by_stage}
 
 
 def _merge(parts: list[dict[str, Any]]) -> dict[str, Any]:
@@ -334,11 +340,13 @@ def markdown(payload: dict[str, Any], args: argparse.Namespace) -> str:
                          m["IDSW"], m["CLR_FP"], m["CLR_FN"], *[cats[c] for c in CATEGORIES]])
         lines += [f"### `{split}`: metrics and FP categories", "", common.markdown_table(head, body), ""]
         head = ["", "box_off by stage", "of which re-found Lost", "of which jump > 20 px",
-                "of which the size alone fails IoU 0.5", "outputs by stage"]
+                "of which the size alone fails IoU 0.5", "mtc FPs 3 px across the border",
+                "outputs by stage"]
         body = [[r["label"], _fmt(r["fp_sources"][split]["box_off_by_stage"]),
                  r["fp_sources"][split]["box_off_reactivated"],
                  r["fp_sources"][split]["box_off_jump_over_20px"],
                  r["fp_sources"][split]["box_off_by_size"],
+                 r["fp_sources"][split]["mtc_across_border"],
                  _fmt(r["fp_sources"][split]["outputs_by_stage"])] for r in res.values()]
         lines += [common.markdown_table(head, body), ""]
     lines += ["Categories: " + "; ".join(f"`{k}` = {v}" for k, v in CATEGORIES.items()) + "."]
