@@ -96,6 +96,9 @@ class TrackerConfig:
     * thresholds: FairMOT's stage 1 is 0.4 (``stage1_thresh``), its IoU stage 0.5
       (``stage2_thresh``), its unconfirmed stage 1 - IoU with limit 0.7
       (``unconfirmed_thresh``); the paper / released AMOT code use 0.6 / 0.8 / 0.5.
+
+    ``appearance`` False (a detector without an ``id`` map, :meth:`motion_only`): stage 1 is
+    1 - IoU like stages 2/3 (motion gate as configured); needs ``amc`` and ``mtc`` off.
     """
 
     high_thresh: float = 0.4
@@ -125,6 +128,7 @@ class TrackerConfig:
     per_class: bool = True
     iou_plus_one: bool = False
     output_box: OutputBox = "detection"
+    appearance: bool = True
 
     def __post_init__(self) -> None:
         self.validate()
@@ -151,6 +155,11 @@ class TrackerConfig:
         if name not in PRESETS:
             raise AmotError(f"unknown tracker preset {name!r} (choose from {', '.join(PRESETS)})")
         return cls.from_dict({**PRESETS[name], **overrides})
+
+    def motion_only(self) -> "TrackerConfig":
+        """This config without anything that needs an appearance map: the appearance term,
+        AMC and MTC off (for models without an ``id`` output)."""
+        return dataclasses.replace(self, appearance=False, amc=False, mtc=False)
 
     # --------------------------------------------------------------- (de)serialise
     def to_dict(self) -> dict[str, Any]:
@@ -224,6 +233,9 @@ class TrackerConfig:
         for key in ("track_buffer", "mtc_min_history", "mtc_consecutive", "mtc_buffer_size"):
             if getattr(self, key) < 1:
                 raise AmotError(f"tracker config {key}={getattr(self, key)} must be >= 1")
+        if not self.appearance and (self.amc or self.mtc):
+            raise AmotError("tracker config appearance=false needs amc=false and mtc=false "
+                            "(both use the appearance map)")
         if self.mtc_buffer_size < max(self.mtc_min_history, self.mtc_consecutive):
             raise AmotError("tracker config mtc_buffer_size must be >= mtc_min_history "
                             "and mtc_consecutive")
