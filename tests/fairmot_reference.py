@@ -20,6 +20,11 @@ list bookkeeping and the ``JDETracker.update`` step order of FairMOT
    track_buffer)) removed; list bookkeeping; duplicate removal (1 - IoU < 0.15, the one with
    the shorter frame_id - start_frame span goes; on a tie the Tracked one).
 
+The list bookkeeping is kept in FairMOT's order on purpose: ``lost_stracks`` is cleaned
+against ``removed_stracks`` *before* this frame's removals are appended, so an expired track
+stays in the next frame's stage-1 pool, and a track re-found there is dropped the next time
+it is lost (its id is on the removed list for good).
+
 Track IDs come from a counter shared by every tracker built with the same ``IdCounter``
 (FairMOT's ``BaseTrack._count`` is class-level, i.e. global), so one reference tracker per
 class run in class order gives IDs unique across classes.
