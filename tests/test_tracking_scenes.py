@@ -24,10 +24,12 @@ def _baseline(**kw) -> Tracker:
 def test_a_camera_jump_amot_keeps_ids_baseline_loses_them():
     gt = linear_gt(GRID, [(1.0, 0.5)] * len(GRID), 20, jumps={11: (60.0, 0.0)})
     scene = build_scene(gt)
-    # identity counting at IoU >= 0.1: the output is the Kalman-corrected box (ByteTrack /
-    # FairMOT), which lags ~20 px behind a 60-px jump on the jump frame itself
-    amot = assign_gt(scene, run(_amot(), scene), min_iou=0.1)
-    base = assign_gt(scene, run(_baseline(), scene), min_iou=0.1)
+    # the output is the matched detection's box (the released AMOT code), so the jump frame
+    # counts at IoU 0.5 too; a Kalman-corrected box would lag ~20 px behind the 60-px jump
+    amot = assign_gt(scene, run(_amot(), scene))
+    base = assign_gt(scene, run(_baseline(), scene))
+    lagging = assign_gt(scene, run(_amot(output_box="kalman"), scene))
+    assert len(lagging[10]) < len(GRID) // 2
     # every object, every frame from 2 on (frame 1 starts the tracks), one id throughout
     assert all(len(m) == len(GRID) for m in amot[1:])
     assert all(len(ids) == 1 for ids in track_ids_per_gt(amot).values())
@@ -69,15 +71,17 @@ def test_c_lookalike_pair_crossing_keeps_identities():
     assert len(ids[1]) == 1 and len(ids[2]) == 1 and ids[1] != ids[2]
 
 
-@pytest.mark.parametrize("fps, gap, same", [(30, 30, True), (30, 31, False),
-                                            (60, 60, True), (60, 61, False)])
+@pytest.mark.parametrize("fps, gap, same", [(30, 32, True), (30, 33, False),
+                                            (60, 62, True), (60, 63, False)])
 def test_d_lost_track_expires_after_buffer(fps, gap, same):
+    # FairMOT/ByteTrack expire after association and keep an expired track in the Lost pool
+    # one more frame: last updated on frame f, still matched on f + max_time_lost + 2
     last, back = 10, 10 + gap            # object 1 last seen at `last`, back at `back`
     gt = linear_gt([(200.0, 200.0), (400.0, 100.0)], [(0.0, 0.0), (1.0, 0.0)], back + 3)
     hidden = {(f, 1) for f in range(last + 1, back)}
     scene = build_scene(gt, SceneOptions(hidden=hidden))
     tracker = Tracker(TrackerConfig.preset("amot"), frame_rate=fps)
-    assert tracker.max_time_lost == gap - (0 if same else 1)
+    assert tracker.max_time_lost == fps        # 30-frame buffer at 30 fps, scaled by fps/30
     per = assign_gt(scene, run(tracker, scene))
     before, after = per[last - 1][1], per[back + 1][1]
     assert (before == after) is same
@@ -145,3 +149,27 @@ def test_mtc_track_leaving_the_image_is_removed():
     run(without, scene)
     assert {tr.track_id for tr in with_hw.tracks} == {2}
     assert {tr.track_id: tr.state for tr in without.tracks}[1] == TrackState.Lost
+
+
+@pytest.mark.parametrize("preset", ["amot", "baseline"])
+def test_output_box_is_the_matched_detection_unless_kalman_is_asked(preset):
+    gt = linear_gt([(100.0, 100.0), (300.0, 200.0)], [(2.0, 1.0), (1.0, 0.0)], 25)
+    scene = build_scene(gt, SceneOptions(box_noise_px=0.5, missing={(15, 1), (16, 1)}))
+    det_t, kal_t = (Tracker(TrackerConfig.preset(preset, output_box=m)) for m in ("detection", "kalman"))
+    continued = 0
+    for k, s in enumerate(scene):
+        d, kf = det_t.update(s.dets, s.reid), kal_t.update(s.dets, s.reid)
+        assert d.ids.tolist() == kf.ids.tolist()      # the box choice changes no decision
+        for i, tid in enumerate(d.ids.tolist()):
+            if d.is_continued[i]:                      # MTC (amot, frames 15-16): Kalman box
+                np.testing.assert_allclose(d.boxes_xyxy[i], kf.boxes_xyxy[i])
+                continued += 1
+                continue
+            # the box of this frame's detection of the same object, to float32 precision
+            diff = np.abs(s.dets.boxes_xyxy - d.boxes_xyxy[i]).max(axis=1)
+            assert diff.min() < 1e-4
+            track = next(t for t in kal_t.tracks if t.track_id == tid)
+            np.testing.assert_allclose(kf.boxes_xyxy[i], track.box_xyxy, atol=1e-3)
+            if k >= 2:                                # Kalman-corrected: not the raw detection
+                assert np.abs(s.dets.boxes_xyxy - kf.boxes_xyxy[i]).max(axis=1).min() > 1e-2
+    assert continued == (2 if preset == "amot" else 0)

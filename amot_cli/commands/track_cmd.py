@@ -124,7 +124,9 @@ def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
                    "(pedestrian, car, van, truck, bus, motor, ...) or the model's own class names "
                    "(amot info lists both; default: every class that maps to a VisDrone id).")
 @click.option("--tracker-config", type=click.Path(dir_okay=False), default=None, help="Tracker YAML file.")
-@click.option("--preset", type=click.Choice(["amot", "baseline"]), default="amot", show_default=True)
+@click.option("--preset", type=click.Choice(["amot", "baseline", "fairmot"]), default="amot",
+              show_default=True, help="amot: the paper's tracker; baseline: its baseline row; "
+              "fairmot: the baseline with FairMOT's own association rules.")
 @click.option("--no-amc", is_flag=True, help="Disable the appearance-motion consistency matrix.")
 @click.option("--no-mtc", is_flag=True, help="Disable motion-aware track continuation.")
 @click.option("--frame-stride", type=click.IntRange(1), default=1, show_default=True,
