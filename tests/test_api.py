@@ -24,7 +24,7 @@ def _readme_examples() -> list[str]:
 
 def test_readme_has_the_two_examples() -> None:
     blocks = _readme_examples()
-    assert len(blocks) == 2 and "Detections(" in blocks[0] and "Detector()" in blocks[1]
+    assert len(blocks) == 2 and "Detections(" in blocks[0] and 'Detector("synth")' in blocks[1]
 
 
 def test_readme_example_own_detections(capsys) -> None:
@@ -173,8 +173,9 @@ def test_detector_names_frames_and_errors(tmp_path: Path) -> None:
     from amot_cli import Detector, resolve_model
 
     assert resolve_model("synth").name == "amot-synth-s-int8.onnx"
-    assert resolve_model(None) == resolve_model("synth")
-    with pytest.raises(AmotError, match="bundled model names: synth"):
+    assert resolve_model(None) == resolve_model("coco")
+    assert resolve_model("coco").name == "amot-coco-nanodet-int8.onnx"
+    with pytest.raises(AmotError, match="bundled model names: coco, synth, synth-fp32"):
         resolve_model("nosuchmodel")
     det = Detector("synth", threads=1)
     frame = np.zeros((72, 128, 3), np.uint8)

@@ -71,3 +71,11 @@ def test_info_default_model(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
     make_contract_model(tmp_path / om.DEFAULT_MODEL_NAME, int8=True)
     code, out, _ = _run(["info"], capsys)
     assert code == 0 and om.DEFAULT_MODEL_NAME in out and "int8 quantised: yes" in out
+
+
+def test_info_lists_the_bundled_models_by_short_name(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run(["info", "synth"], capsys)
+    assert code == 0 and "amot-synth-s-int8.onnx" in out.splitlines()[0]
+    listed = out.split("bundled models:", 1)[1]
+    assert "coco (default): amot-coco-nanodet-int8.onnx" in listed
+    assert "synth: amot-synth-s-int8.onnx" in listed and "synthetic benchmark only" in listed

@@ -51,14 +51,13 @@ def model_info(model: str | None) -> dict[str, Any]:
 
     from amot_cli.detect.onnx_model import OnnxDetector, available_providers
 
-    if model is None:
-        from amot_cli.detect.onnx_model import default_model_path
-        from amot_cli.errors import AmotError
+    from amot_cli.detect.onnx_model import BUNDLED, DEFAULT_MODEL, model_dirs, resolve_model
+    from amot_cli.errors import AmotError
 
-        try:
-            model = str(default_model_path())
-        except AmotError as exc:
-            raise AmotError(str(exc).replace("pass --model", "pass a MODEL path")) from None
+    try:
+        model = str(resolve_model(model))
+    except AmotError as exc:
+        raise AmotError(str(exc).replace("pass --model", "pass a MODEL path")) from None
     from amot_cli.detect.head_params import params_to_props
     from amot_cli.detect.model_meta import DROPPED
 
@@ -100,6 +99,9 @@ def model_info(model: str | None) -> dict[str, Any]:
         if facts else None,
         "quant_ops": facts["quant_ops"] if facts else None,
         "onnxruntime": {"version": ort.__version__, "providers": available_providers()},
+        "bundled": [{"name": name, "file": file, "use": use, "default": name == DEFAULT_MODEL,
+                     "installed": any((d / file).is_file() for d in model_dirs())}
+                    for name, (file, use) in BUNDLED.items()],
     }
     return info
 
@@ -163,17 +165,22 @@ def format_info(info: dict[str, Any]) -> str:
     ort = info["onnxruntime"]
     rows.append(("onnxruntime", ort["version"]))
     rows.append(("providers", ", ".join(ort["providers"])))
+    for k, b in enumerate(info["bundled"]):
+        flags = " (default)" if b["default"] else ""
+        flags += "" if b["installed"] else " [not installed]"
+        rows.append(("bundled models" if k == 0 else "", f"{b['name']}{flags}: {b['file']} -- {b['use']}"))
     width = max(len(k) for k, _ in rows) + 2
     return "\n".join(f"{k + ':' if k else '':<{width}}{v}" for k, v in rows)
 
 
 @click.command("info")
-@click.argument("model", required=False, type=click.Path(dir_okay=False, path_type=str))
+@click.argument("model", required=False, type=str)
 @click.option("--json", "as_json", is_flag=True, help="Print the same information as JSON.")
 def info(model: str | None, as_json: bool) -> None:
     """Show MODEL's amot metadata, inputs/outputs, opset, quantisation and onnxruntime providers.
 
-    MODEL defaults to the bundled model (models/amot-synth-s-int8.onnx).
+    MODEL is a path or a bundled model's short name (coco, synth, synth-fp32); default: the
+    default bundled model (coco). The bundled models are listed at the end.
     """
     data = model_info(model)
     click.echo(json.dumps(data, indent=2) if as_json else format_info(data))

@@ -21,10 +21,19 @@ from amot_cli.detections import Detections, ReidFrame
 from amot_cli.errors import AmotError
 from amot_cli.sizes import parse_wh
 
-DEFAULT_MODEL_NAME = "amot-synth-s-int8.onnx"
-#: bundled model short names (``--model NAME``, ``Detector(NAME)``) -> file in a model dir
-BUNDLED_MODELS = {"synth": DEFAULT_MODEL_NAME, "synth-fp32": "amot-synth-s.onnx"}
-DEFAULT_MODEL = "synth"
+#: bundled model short names (``--model NAME``, ``Detector(NAME)``) -> (file in a model dir,
+#: what it is for). ``models/README.md`` is the card of each.
+BUNDLED: dict[str, tuple[str, str]] = {
+    "coco": ("amot-coco-nanodet-int8.onnx",
+             "your own footage: NanoDet trained on COCO (person, bicycle, car, motorcycle, bus, "
+             "truck) + an appearance map that works on real pixels"),
+    "synth": ("amot-synth-s-int8.onnx",
+              "the synthetic benchmark only (amot synth scenes); it has never seen real pixels"),
+    "synth-fp32": ("amot-synth-s.onnx", "the same as synth, float"),
+}
+BUNDLED_MODELS = {name: file for name, (file, _) in BUNDLED.items()}
+DEFAULT_MODEL = "coco"
+DEFAULT_MODEL_NAME = BUNDLED_MODELS[DEFAULT_MODEL]
 
 
 def model_dirs() -> list[Path]:
@@ -47,9 +56,9 @@ def default_model_path(name: str = DEFAULT_MODEL_NAME) -> Path:
 
 
 def resolve_model(model: str | os.PathLike[str] | None) -> Path:
-    """The one place model names are resolved: None -> the default bundled model, a bundled
-    short name (``BUNDLED_MODELS``: ``synth`` = amot-synth-s int8, ``synth-fp32``) -> its file,
-    anything else -> a path to an ONNX file (which must exist)."""
+    """The one place model names are resolved: None -> the default bundled model (``coco``), a
+    bundled short name (``BUNDLED``: ``coco``, ``synth``, ``synth-fp32``) -> its file, anything
+    else -> a path to an ONNX file (which must exist)."""
     if model is None:
         model = DEFAULT_MODEL
     text = os.fspath(model)
