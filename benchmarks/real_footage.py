@@ -108,7 +108,7 @@ def score_tracks(gt: MotTable, pred: MotTable) -> dict[str, Any]:
     frames = np.asarray(real_data.annotated_frames(gt))
     pred = pred.select(np.isin(pred.frames, frames) & (pred.classes == PEDESTRIAN))
     report = evaluate_tables({"vtest": (pedestrian_gt(gt), pred, real_data.FRAMES)}, fmt="mot17")
-    m = report.combined[common.COMBINED] if common.COMBINED in report.combined else next(iter(report.combined.values()))
+    m = report.combined["pedestrian"]   # the one class of the MOT17 rules
     return {k: m[k] for k in ("HOTA", "DetA", "AssA", "MOTA", "IDF1", "IDSW", "CLR_FP", "CLR_FN") if k in m}
 
 

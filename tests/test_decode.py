@@ -29,6 +29,19 @@ def test_preprocess_rgb_scale_layout() -> None:
     assert x[0, 2].max() == pytest.approx(1.0) and x[0, 0].max() == 0.0  # blue is channel 2 in RGB
 
 
+@pytest.mark.parametrize("order", ["BGR", "RGB"])
+def test_preprocess_mean_std_per_channel(order: str) -> None:
+    # images = (pixels * scale - mean) / std per channel of the model's order, by hand
+    meta = ModelMeta(input_hw=(32, 32), classes=("car",), channel_order=order, input_scale=0.5,
+                     input_mean=(10.0, 20.0, 30.0), input_std=(2.0, 4.0, 8.0), pad_value=0.0)
+    img = np.zeros((32, 32, 3), np.uint8)
+    img[..., 0], img[..., 1], img[..., 2] = 100, 120, 200          # B, G, R
+    x, _ = preprocess(img, meta)
+    pix = (100, 120, 200) if order == "BGR" else (200, 120, 100)
+    want = [(p * 0.5 - m) / s for p, m, s in zip(pix, (10, 20, 30), (2, 4, 8))]
+    np.testing.assert_allclose(x[0, :, 5, 5], want, rtol=1e-6)   # 20, 10, 8.75 for BGR
+
+
 def _outputs(h: int = 8, w: int = 16, classes: int = 2, dim: int = 4, wh_ch: int = 2) -> dict:
     out = {"hm": np.zeros((1, classes, h, w), np.float32), "wh": np.zeros((1, wh_ch, h, w), np.float32),
            "reg": np.zeros((1, 2, h, w), np.float32), "id": np.ones((1, dim, h, w), np.float32)}
