@@ -118,12 +118,6 @@ def _fold_constants(src: Path, dst: Path) -> Path:
     opts.optimized_model_filepath = str(dst)
     opts.log_severity_level = 3
     ort.InferenceSession(str(src), opts, providers=["CPUExecutionProvider"])
-    model = onnx.load_model(str(dst))   # onnxruntime writes an import for every domain it knows
-    used = {node.domain for node in model.graph.node} | {""}
-    kept = [o for o in model.opset_import if o.domain in used or o.domain == "ai.onnx"]
-    del model.opset_import[:]
-    model.opset_import.extend(kept)
-    onnx.save_model(model, str(dst))
     return dst
 
 

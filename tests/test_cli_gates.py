@@ -193,7 +193,7 @@ def test_info_without_onnx_package(tmp_path: Path) -> None:
     (blocker / "onnx.py").write_text("raise ImportError('onnx is not installed')\n")
     env = {**os.environ, "PYTHONPATH": f"{blocker}{os.pathsep}{REPO}"}
     code = "import sys; from amot_cli.cli import main; main(sys.argv[1:])"
-    res = subprocess.run([sys.executable, "-c", code, "info"], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", code, "info", "synth"], capture_output=True, text=True,
                          env=env, cwd=REPO)
     assert res.returncode == 0, res.stderr
     out = res.stdout
