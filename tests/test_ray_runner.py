@@ -38,9 +38,9 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (work / "hidden").mkdir()
     _clip(work, "a", 16, 1, work / "visible")
     _clip(work, "h", 12, 2, work / "hidden")  # the workers cannot see this one: it is shipped
-    _clip(work, "slow", 40, 3, work / "visible")
-    for i in (1, 2, 3):
-        _clip(work, f"b{i}", 12, 10 + i, work / "visible")
+    _clip(work, "slow", 300, 3, work / "visible")  # long enough to be killed mid-way under load
+    for i, frames in ((1, 12), (2, 12), (3, 400)):  # b3 still runs when the signal comes
+        _clip(work, f"b{i}", frames, 10 + i, work / "visible")
     whole = _clip(work, "cutsrc", 30, 5, work / "gen").read_bytes()
     (work / "visible" / "cut.mp4").write_bytes(whole[: int(len(whole) * 0.6)])  # breaks mid-way
     (work / "visible" / "notes.mp4").write_text("not a video\n")
