@@ -22,6 +22,7 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "track": ("track_cmd", "track", "Track objects in videos or image sequences."),
     "info": ("info_cmd", "info", "Show a model's metadata and the available providers."),
     "export": ("export_cmd", "export", "Export a torch checkpoint to a self-describing ONNX model."),
+    "train": ("train_cmd", "train", "Train a small JDE model on UAV data sets (needs amot[export])."),
 }
 
 

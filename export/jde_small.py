@@ -72,3 +72,69 @@ class JDESmall(nn.Module):
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+# name -> (backbone widths, neck channels); jde-small is the bundled amot-synth-s
+ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int]] = {
+    "jde-small": ((16, 32, 64, 128, 192), 64),
+    "jde-medium": ((24, 48, 96, 192, 256), 96),
+}
+
+
+def build(arch: str, num_classes: int, reid_dim: int = 128) -> JDESmall:
+    widths, neck = ARCHS[arch]
+    return JDESmall(num_classes, reid_dim, widths, neck)
+
+
+def _module_path(conv_output: str) -> str:
+    """'/model/s4/s4.1/a/a.0/Conv_output_0' -> 's4.1.a.0' (torch's ONNX scope names)."""
+    parts: list[str] = []
+    prev = ""
+    for comp in conv_output.strip("/").split("/")[1:-1]:
+        parts.append(comp[len(prev) + 1:] if prev and comp.startswith(prev + ".") else comp)
+        prev = comp
+    return ".".join(parts)
+
+
+def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
+    """Load a contract ONNX export of this architecture (BatchNorm folded into the convs) into
+    ``model``: each conv gets the folded weight x sqrt(1 + eps) and its BatchNorm becomes
+    mean 0, var 1, gamma 1, beta = the folded bias, which reproduces the ONNX exactly while
+    the BatchNorm statistics stay frozen (train with :func:`freeze_batchnorm`).
+    Returns the head names whose shapes differ from ``model`` (left as initialised)."""
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    graph = onnx.load(path).graph
+    inits = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    modules = dict(model.named_modules())
+    skipped: list[str] = []
+    with torch.no_grad():
+        for node in (n for n in graph.node if n.op_type == "Conv"):
+            wname = node.input[1]
+            name = wname[len("model."):-len(".weight")] if wname.startswith("model.heads.") else _module_path(node.output[0])
+            w, b = inits[node.input[1]].copy(), inits[node.input[2]].copy()
+            conv = modules.get(name)
+            if name.startswith("heads."):
+                if conv is None or tuple(conv.weight.shape) != w.shape:
+                    skipped.append(name.split(".")[1])
+                    continue
+                conv.weight.copy_(torch.from_numpy(w))
+                conv.bias.copy_(torch.from_numpy(b))
+                continue
+            parent, idx = name.rsplit(".", 1)
+            bn = modules[f"{parent}.{int(idx) + 1}"]
+            if conv is None or tuple(conv.weight.shape) != w.shape:
+                raise ValueError(f"{path}: conv {name} {w.shape} does not fit this architecture")
+            conv.weight.copy_(torch.from_numpy(w) * (1 + bn.eps) ** 0.5)
+            bn.running_mean.zero_(), bn.running_var.fill_(1.0), bn.weight.fill_(1.0)
+            bn.bias.copy_(torch.from_numpy(b))
+    return skipped
+
+
+def freeze_batchnorm(model: nn.Module) -> None:
+    """Put every BatchNorm in eval mode (statistics fixed; its affine parameters still learn)."""
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eval()

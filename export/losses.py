@@ -9,14 +9,17 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 
-def focal_loss(logits: Tensor, gt: Tensor) -> Tensor:
-    """Penalty-reduced pixel-wise focal loss (alpha 2, beta 4); logits, gt: (B, C, H, W)."""
+def focal_loss(logits: Tensor, gt: Tensor, weight: Tensor | None = None) -> Tensor:
+    """Penalty-reduced pixel-wise focal loss (alpha 2, beta 4); logits, gt: (B, C, H, W);
+    weight: broadcastable to them (0 = a cell or class that is not supervised), or None."""
     pred = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
     pos = gt.eq(1).float()
     neg_w = torch.pow(1 - gt, 4)
+    if weight is not None:
+        pos, neg_w = pos * weight, neg_w * weight
     pos_loss = (torch.log(pred) * torch.pow(1 - pred, 2) * pos).sum()
-    neg_loss = (torch.log(1 - pred) * torch.pow(pred, 2) * neg_w * (1 - pos)).sum()
-    num_pos = pos.sum()
+    neg_loss = (torch.log(1 - pred) * torch.pow(pred, 2) * neg_w * (1 - gt.eq(1).float())).sum()
+    num_pos = (gt.eq(1).float() * (weight > 0).float()).sum() if weight is not None else pos.sum()
     return -(pos_loss + neg_loss) / num_pos.clamp(min=1.0)
 
 
@@ -59,3 +62,106 @@ class JDELoss(nn.Module):
         total = 0.5 * (torch.exp(-self.s_det) * det + torch.exp(-self.s_id) * idl + self.s_det + self.s_id)
         return total, {k: float(v.detach()) for k, v in
                        (("loss", total), ("hm", hm), ("wh", wh), ("reg", reg), ("id", idl))}
+
+
+def central_cells(box_cells: Tensor, ind: Tensor, hw: tuple[int, int], fraction: float) -> Tensor:
+    """(N, 4) boxes x1 y1 x2 y2 in feature cells and (N,) centre cells -> (N, H*W) bool: cells
+    whose centre lies in the central ``fraction`` of the box (always the centre cell too)."""
+    h, w = hw
+    cx, cy = (box_cells[:, 0] + box_cells[:, 2]) / 2, (box_cells[:, 1] + box_cells[:, 3]) / 2
+    hx, hy = (box_cells[:, 2] - box_cells[:, 0]) * fraction / 2, (box_cells[:, 3] - box_cells[:, 1]) * fraction / 2
+    xs = torch.arange(w, device=box_cells.device, dtype=box_cells.dtype) + 0.5
+    ys = torch.arange(h, device=box_cells.device, dtype=box_cells.dtype) + 0.5
+    inx = (xs[None] - cx[:, None]).abs() <= hx[:, None]
+    iny = (ys[None] - cy[:, None]).abs() <= hy[:, None]
+    pos = (iny[:, :, None] & inx[:, None, :]).reshape(len(box_cells), h * w)
+    pos[torch.arange(len(ind), device=ind.device), ind] = True
+    return pos
+
+
+def whole_map_loss(emb: Tensor, id_map: Tensor, pos: Tensor, valid: Tensor, tau: float) -> Tensor:
+    """Multi-positive cross-entropy of each query over every cell of a map.
+
+    emb (N, D) unit queries; id_map (D, H*W) unit embeddings; pos (N, H*W) target cells;
+    valid (H*W,) cells in the softmax (background included, ignored regions out).
+    Returns the mean over N of -log(sum_pos exp(s / tau) / sum_valid exp(s / tau)).
+    """
+    logits = emb @ id_map / tau
+    logits = logits.masked_fill(~(valid[None] | pos), float("-inf"))
+    return (torch.logsumexp(logits, 1) - torch.logsumexp(logits.masked_fill(~pos, float("-inf")), 1)).mean()
+
+
+def info_nce(emb_a: Tensor, emb_b: Tensor, keys_a: Tensor, keys_b: Tensor, tau: float) -> Tensor | None:
+    """Symmetric InfoNCE among all objects of the batch: each object of an A frame against every
+    object of the B frames (and back); its own identity is the positive, every other object
+    (look-alikes of the same scene included) a negative. emb_* (N*, D) unit; keys_* (N*,)."""
+    same = keys_a[:, None] == keys_b[None, :]
+    rows, cols = same.any(1), same.any(0)
+    if not rows.any():
+        return None
+    logits = emb_a @ emb_b.T / tau
+    la = F.cross_entropy(logits[rows], same[rows].float().argmax(1))
+    lb = F.cross_entropy(logits.T[cols], same.T[cols].float().argmax(1))
+    return 0.5 * (la + lb)
+
+
+class PairLoss(nn.Module):
+    """Detection losses on every frame + the cross-frame ReID losses on each pair (2i, 2i+1).
+
+    id = whole-map cross-entropy (A -> B and B -> A, mean) + InfoNCE among the batch's objects
+    (+ FairMOT's identity classifier cross-entropy when ``classifier``). The detection and id
+    totals are balanced by FairMOT's learnt task uncertainties. class_weights (C,): per-class
+    weight of the heatmap loss. positive_fraction: central share of a box whose cells are the
+    whole-map targets.
+    """
+
+    def __init__(self, reid_dim: int, num_ids: int, classifier: bool = False, tau: float = 0.07,
+                 wh_weight: float = 0.1, class_weights: Tensor | None = None,
+                 positive_fraction: float = 0.5) -> None:
+        super().__init__()
+        self.classifier = nn.Linear(reid_dim, num_ids) if classifier else None
+        self.emb_scale = math.sqrt(2) * math.log(max(num_ids - 1, 2))
+        self.s_det = nn.Parameter(torch.tensor(-1.85))
+        self.s_id = nn.Parameter(torch.tensor(-1.05))
+        self.tau, self.wh_weight, self.fraction = tau, wh_weight, positive_fraction
+        self.register_buffer("class_weights", class_weights if class_weights is not None else torch.ones(0))
+
+    def forward(self, out: dict[str, Tensor], t: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        weight = (1 - t["ignore"])[:, None] * t["hm_valid"][:, :, None, None]
+        if self.class_weights.numel():
+            weight = weight * self.class_weights[None, :, None, None]
+        hm = focal_loss(out["hm"], t["hm"], weight)
+        wh = masked_l1(out["wh"], t["ind"], t["mask"], t["wh"])
+        reg = masked_l1(out["reg"], t["ind"], t["mask"], t["reg"])
+        det = hm + self.wh_weight * wh + reg
+        emb_map = F.normalize(out["id"], dim=1)
+        b, d, h, w = emb_map.shape
+        flat = emb_map.view(b, d, h * w)
+        emb = gather(emb_map, t["ind"])  # (B, K, D) unit
+        zero = out["id"].sum() * 0.0
+        wm_terms: list[Tensor] = []
+        qa, qb, ka, kb = [], [], [], []
+        for i in range(0, b - 1, 2):
+            for src, dst in ((i, i + 1), (i + 1, i)):
+                ms, md = t["mask"][src] > 0, t["mask"][dst] > 0
+                same = t["keys"][src][ms][:, None] == t["keys"][dst][md][None, :]
+                q_idx, t_idx = same.nonzero(as_tuple=True)
+                if len(q_idx):
+                    pos = central_cells(t["box_cells"][dst][md][t_idx], t["ind"][dst][md][t_idx], (h, w), self.fraction)
+                    valid = t["ignore"][dst].view(-1) < 0.5
+                    wm_terms.append(whole_map_loss(emb[src][ms][q_idx], flat[dst], pos, valid, self.tau))
+            ma, mb = t["mask"][i] > 0, t["mask"][i + 1] > 0
+            qa.append(emb[i][ma]), qb.append(emb[i + 1][mb]), ka.append(t["keys"][i][ma]), kb.append(t["keys"][i + 1][mb])
+        wm = torch.stack(wm_terms).mean() if wm_terms else zero
+        nce = info_nce(torch.cat(qa), torch.cat(qb), torch.cat(ka), torch.cat(kb), self.tau) if qa else None
+        nce = zero if nce is None else nce
+        idl = wm + nce
+        cls = zero
+        if self.classifier is not None:
+            keep = (t["mask"] > 0) & (t["ids"] >= 0)
+            if keep.any():
+                cls = F.cross_entropy(self.classifier(self.emb_scale * emb[keep]), t["ids"][keep])
+            idl = idl + cls
+        total = 0.5 * (torch.exp(-self.s_det) * det + torch.exp(-self.s_id) * idl + self.s_det + self.s_id)
+        return total, {k: float(v.detach()) for k, v in (("loss", total), ("hm", hm), ("wh", wh), ("reg", reg),
+                                                          ("wholemap", wm), ("nce", nce), ("idcls", cls))}

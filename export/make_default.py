@@ -1,6 +1,6 @@
 """Export the trained default model to ``models/``: fp32 ONNX + its static int8 twin.
 
-    python -m export.make_default --checkpoint ckpt/synth-s/last.pt --out-dir models
+    python -m export.make_default --checkpoint runs/synth-s/best.pt --out-dir models
 
 Calibration frames come from ``amot synth`` scenes with seeds disjoint from the validation
 benchmark's (``--calib-seed``, default 7; the benchmark uses 1000+).
@@ -14,7 +14,7 @@ import torch
 
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.synth import render_frames
-from export.jde_small import DEFAULT_CLASSES, JDESmall, count_parameters
+from export.jde_small import DEFAULT_CLASSES, build, count_parameters
 from export.onnx_export import export_onnx
 from export.quantize import quantize_int8
 
@@ -31,13 +31,17 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
-    model = JDESmall(len(DEFAULT_CLASSES))
+    classes = tuple(ck.get("classes", DEFAULT_CLASSES))
+    model = build(ck.get("arch", "jde-small"), len(classes))
     model.load_state_dict(ck["model"])
     model.eval()
     h, w = (int(v) for v in args.input.split("x"))
-    source = (f"{NAME}: JDESmall ({count_parameters(model)} params) trained from scratch on amot synth "
-              f"scenes by export.train, step {ck['step']}")
-    meta = ModelMeta(input_hw=(h, w), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source=source)
+    init = ck.get("config", {}).get("init", "none")
+    how = ("trained from scratch" if init == "none" else
+           "fine-tuned from the previous amot-synth-s" if init == "synth" else f"fine-tuned from {init}")
+    source = (f"{NAME}: JDESmall ({count_parameters(model)} params) {how} on amot synth scenes by amot train "
+              f"(pair losses), step {ck['step']}")
+    meta = ModelMeta(input_hw=(h, w), classes=classes, stride=4, wh_format="wh", source=source)
     fp32 = args.out_dir / f"{NAME}.onnx"
     report = export_onnx(model, fp32, meta)
     print(report.summary())

@@ -1,45 +1,77 @@
-"""Train the default JDE model on ``amot synth`` scenes drawn on the fly.
+"""Train a JDE model (FairMOT heads) on pairs of frames: the loop behind ``amot train``.
 
-    python -m export.train --out ckpt/synth-s --steps 4000 --batch 8 --time-limit-min 110
-
-Checkpoints (``last.pt``, every ``--ckpt-every`` steps) hold the model, the loss module
-(classifier + task uncertainties), the optimiser and the step, so ``--resume`` continues a
-run. Samples come from a background worker process so rendering overlaps the training step.
+Data: the synthetic stream and/or annotated sequences on disk (:mod:`export.datasets`), drawn
+as pairs by the one sampler (:mod:`export.pairs`), scored by :class:`export.losses.PairLoss`
+(detection + whole-map ReID + InfoNCE [+ identity classifier]). Checkpoints ``last.pt`` (every
+``ckpt_every`` steps and at the end) and ``best.pt`` (best validation score) hold the model,
+the loss module, the optimiser, the step and the config, so ``resume`` continues a run;
+``train.log`` gets one JSON line per log interval and per validation. At the end the best (or
+last) weights are exported to ``model.onnx`` + ``model-int8.onnx`` with a ``MODEL_CARD.md``
+(:mod:`export.train_eval`).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from export.data import SynthStream
-from export.jde_small import DEFAULT_CLASSES, JDESmall, count_parameters
-from export.losses import JDELoss
+from amot_cli.detect.model_meta import VISDRONE_CATEGORY
+from amot_cli.errors import AmotError
+from export.datasets import DataSource, SynthSource, open_data_dir
+from export.jde_small import ARCHS, DEFAULT_CLASSES, build, count_parameters, freeze_batchnorm, load_folded_onnx
+from export.losses import PairLoss
+from export.pairs import PairSampler, SamplerConfig
+
+BACKBONE = ("stem", "s4", "s8", "s16", "s32")
 
 
-class _Batches(IterableDataset):
-    def __init__(self, seed: int, batch: int, input_hw, crop_hw, num_ids: int) -> None:
-        self.seed, self.batch, self.input_hw, self.crop_hw, self.num_ids = seed, batch, input_hw, crop_hw, num_ids
+@dataclass
+class TrainConfig:
+    """One training run. Sizes (H, W) in px; ``batch`` counts pairs (2 frames each)."""
 
-    def __iter__(self):
-        info = get_worker_info()
-        wid = info.id if info else 0
-        stream = SynthStream(self.seed * 1000 + wid, DEFAULT_CLASSES, self.input_hw, self.crop_hw,
-                             num_ids=self.num_ids)
-        while True:
-            b = stream.batch(self.batch)
-            yield {k: torch.from_numpy(v) for k, v in vars(b).items()}
-
-
-def _hw(text: str) -> tuple[int, int]:
-    h, w = (int(v) for v in text.lower().split("x"))
-    return h, w
+    out: Path
+    data: list[Path] = field(default_factory=list)
+    synth_ratio: float | None = None        # share of synthetic pairs; None: 1 without --data, else 0
+    synth_presets: dict[str, float] = field(default_factory=lambda: {"uav": 0.6, "hard": 0.25, "easy": 0.15})
+    synth_vehicle_shares: tuple[float, float, float, float] | None = None
+    mot_classes: str = "visdrone"
+    init: str = "synth"                     # synth | none | PATH.pt | PATH.onnx
+    arch: str = "jde-small"
+    classes: tuple[str, ...] = DEFAULT_CLASSES
+    input_hw: tuple[int, int] = (384, 672)
+    crop_hw: tuple[int, int] = (256, 448)
+    steps: int | None = None
+    epochs: float | None = None
+    batch: int = 4
+    lr: float = 1e-3
+    warmup: int = 100
+    device: str = "cpu"
+    freeze: str = "none"                    # none | backbone
+    id_classifier: bool = False
+    num_ids: int = 20000
+    tau: float = 0.07
+    class_weights: dict[str, float] = field(default_factory=dict)
+    max_gap: int = 10
+    val: list[Path] = field(default_factory=list)
+    val_every: int = 500
+    val_frames: int = 40
+    resume: bool = False
+    seed: int = 0
+    threads: int = 2
+    workers: int = 1
+    log_every: int = 20
+    ckpt_every: int = 200
+    time_limit_min: float = 0.0
+    int8: bool = True
+    calib_frames: int = 48
+    command: str = ""                       # how the run was started (for the model card)
 
 
 def lr_at(step: int, total: int, base: float, warmup: int = 200, time_fraction: float = 0.0) -> float:
@@ -52,88 +84,233 @@ def lr_at(step: int, total: int, base: float, warmup: int = 200, time_fraction: 
     return 1e-2 * base + (base - 1e-2 * base) * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--steps", type=int, default=4000)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--input", type=_hw, default=(384, 672), help="letterbox size HxW")
-    ap.add_argument("--crop", type=_hw, default=(256, 448), help="training crop HxW")
-    ap.add_argument("--num-ids", type=int, default=20000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--ckpt-every", type=int, default=200)
-    ap.add_argument("--log-every", type=int, default=20)
-    ap.add_argument("--time-limit-min", type=float, default=0.0, help="stop (and save) after this long")
-    ap.add_argument("--resume", action="store_true")
-    args = ap.parse_args(argv)
+def build_sources(cfg: TrainConfig, seed: int) -> tuple[list[DataSource], list[float]]:
+    disk = [open_data_dir(d, cfg.mot_classes) for d in cfg.data]
+    ratio = cfg.synth_ratio if cfg.synth_ratio is not None else (0.0 if disk else 1.0)
+    if not disk and ratio <= 0:
+        raise AmotError("nothing to train on: give --data DIR or a positive --synth-ratio")
+    sources: list[DataSource] = []
+    weights: list[float] = []
+    if ratio > 0:
+        over = {"vehicle_shares": cfg.synth_vehicle_shares} if cfg.synth_vehicle_shares else {}
+        sources.append(SynthSource(seed, cfg.synth_presets, overrides=over))
+        weights.append(ratio if disk else 1.0)
+    frames = [sum(len(s.frames) for s in d.sequences) for d in disk]
+    for d, n in zip(disk, frames):  # disk sources share the rest in proportion to their frames
+        sources.append(d)
+        weights.append((1 - ratio) * n / sum(frames))
+    return sources, weights
 
-    torch.manual_seed(args.seed)
-    torch.set_num_threads(args.threads)
-    args.out.mkdir(parents=True, exist_ok=True)
-    model = JDESmall(len(DEFAULT_CLASSES))
-    crit = JDELoss(128, args.num_ids)
-    opt = torch.optim.AdamW(list(model.parameters()) + list(crit.parameters()), lr=args.lr, weight_decay=1e-4)
-    step, elapsed_before = 0, 0.0
-    last = args.out / "last.pt"
-    if args.resume and last.exists():
+
+class _Batches(IterableDataset):
+    def __init__(self, cfg: TrainConfig, seed: int) -> None:
+        self.cfg, self.seed = cfg, seed
+
+    def __iter__(self):
+        info = get_worker_info()
+        seed = self.seed * 1000 + (info.id if info else 0)
+        sources, weights = build_sources(self.cfg, seed)
+        scfg = SamplerConfig(input_hw=self.cfg.input_hw, crop_hw=self.cfg.crop_hw, max_gap=self.cfg.max_gap,
+                             num_ids=self.cfg.num_ids)
+        sampler = PairSampler(sources, self.cfg.classes, scfg, weights, seed)
+        while True:
+            yield {k: torch.from_numpy(v) for k, v in sampler.batch(self.cfg.batch).items()}
+
+
+def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_classes: list[str],
+                dst_classes: tuple[str, ...]) -> list[str]:
+    """Copy a state dict into ``model``; the ``hm`` head's rows follow the class names (classes
+    the source lacks keep their fresh initialisation). Returns the classes that were copied."""
+    own = model.state_dict()
+    copied = [c for c in dst_classes if c in src_classes]
+    for key in ("heads.hm.weight", "heads.hm.bias"):
+        if key in state:
+            new = own[key].clone()
+            for c in copied:
+                new[dst_classes.index(c)] = state[key][src_classes.index(c)]
+            state = {**state, key: new}
+    model.load_state_dict(state)
+    return copied
+
+
+def initialise(cfg: TrainConfig, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:
+    """Load ``cfg.init`` into ``model``; returns whether BatchNorm statistics must stay frozen."""
+    if cfg.init == "none":
+        return False
+    if cfg.init == "synth":
+        from amot_cli.detect.onnx_model import default_model_path
+
+        path = default_model_path("amot-synth-s.onnx")
+    else:
+        path = Path(cfg.init)
+        if not path.is_file():
+            raise AmotError(f"--init {cfg.init}: no such file (use synth, none, a .pt or a .onnx)")
+    if path.suffix == ".onnx":
+        from amot_cli.detect.onnx_model import OnnxDetector
+
+        src_classes = list(OnnxDetector(path, threads=1).meta.classes)
+        src = build(cfg.arch, len(src_classes))
+        try:
+            load_folded_onnx(src, str(path))
+        except (KeyError, ValueError) as exc:
+            raise AmotError(f"--init {path}: not an export of {cfg.arch} ({exc})") from None
+        state, frozen = src.state_dict(), True
+    else:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        state = ck.get("model", ck)
+        src_classes = list(ck.get("classes", cfg.classes))
+        frozen = bool(ck.get("bn_frozen", False))
+    try:
+        copied = transfer_hm(model, state, src_classes, cfg.classes)
+    except RuntimeError as exc:
+        raise AmotError(f"--init {path}: weights do not fit --arch {cfg.arch}: {str(exc).splitlines()[0]}") from None
+    echo(f"init from {path}: hm rows copied for {', '.join(copied) or 'no class'}"
+         + ("; BatchNorm statistics frozen (folded weights)" if frozen else ""))
+    return frozen
+
+
+def total_steps(cfg: TrainConfig) -> int:
+    if cfg.steps is not None:
+        return cfg.steps
+    if cfg.epochs is None:
+        raise AmotError("give --steps N or --epochs N")
+    if not cfg.data:
+        raise AmotError("--epochs needs --data (the synthetic stream is endless); use --steps")
+    frames = sum(len(s.frames) for d in cfg.data for s in open_data_dir(d, cfg.mot_classes).sequences)
+    return max(1, math.ceil(cfg.epochs * frames / (2 * cfg.batch)))
+
+
+def _unwrapped(loader: DataLoader):
+    """Iterate ``loader``; an AmotError raised in a worker comes out as its own one line."""
+    it = iter(loader)
+    while True:
+        try:
+            yield next(it)
+        except StopIteration:
+            return
+        except AmotError as exc:
+            raise AmotError(str(exc).strip().splitlines()[-1].removeprefix("amot_cli.errors.AmotError: ")) from None
+
+
+def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
+    """Train, validate, checkpoint and export; returns a summary (paths, last losses, val)."""
+    from export.train_eval import export_run, validate
+
+    if cfg.arch not in ARCHS:
+        raise AmotError(f"--arch {cfg.arch}: choose from {', '.join(ARCHS)}")
+    unknown = [c for c in cfg.classes if c not in VISDRONE_CATEGORY]
+    if unknown:
+        raise AmotError(f"unknown class name(s) {', '.join(unknown)} (VisDrone names: {', '.join(VISDRONE_CATEGORY)})")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise AmotError("--device cuda: torch sees no CUDA device (install a CUDA build of torch 2.13)")
+    device = torch.device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    for d in cfg.data:  # annotation errors surface here, as one line, not from a worker
+        open_data_dir(d, cfg.mot_classes)
+    steps_total = total_steps(cfg)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    model = build(cfg.arch, len(cfg.classes))
+    weights = torch.tensor([cfg.class_weights.get(c, 1.0) for c in cfg.classes]) if cfg.class_weights else None
+    crit = PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau, class_weights=weights)
+    last, best = cfg.out / "last.pt", cfg.out / "best.pt"
+    step, elapsed_before, best_score, ck = 0, 0.0, -1.0, None
+    if cfg.resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["model"])
         crit.load_state_dict(ck["loss"])
+        step, elapsed_before = ck["step"], float(ck.get("elapsed_s", 0.0))
+        best_score, bn_frozen = float(ck.get("best_score", -1.0)), bool(ck.get("bn_frozen", False))
+        echo(f"resumed {last} at step {step}")
+    else:
+        bn_frozen = initialise(cfg, model, echo)
+    if cfg.freeze == "backbone":
+        for name in BACKBONE:
+            for p in getattr(model, name).parameters():
+                p.requires_grad_(False)
+    model.to(device)
+    crit.to(device)
+    params = [p for p in list(model.parameters()) + list(crit.parameters()) if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-4)
+    if ck is not None:
         opt.load_state_dict(ck["optimizer"])
-        step = ck["step"]
-        elapsed_before = float(ck.get("elapsed_s", 0.0))
-    print(f"params {count_parameters(model)}; start step {step}", flush=True)
-    loader = DataLoader(_Batches(args.seed + step, args.batch, args.input, args.crop, args.num_ids),
-                        batch_size=None, num_workers=args.workers, prefetch_factor=2 if args.workers else None,
-                        persistent_workers=bool(args.workers))
-    t0 = time.time() - elapsed_before  # time limits count the whole run, resumes included
-    limit_s = args.time_limit_min * 60
-    log = open(args.out / "train.log", "a")
+    echo(f"{cfg.arch}: {count_parameters(model)} params, classes {', '.join(cfg.classes)}; "
+         f"steps {step} -> {steps_total}, {cfg.batch} pairs a batch, device {device}")
+    loader = DataLoader(_Batches(cfg, cfg.seed + step), batch_size=None, num_workers=cfg.workers,
+                        prefetch_factor=2 if cfg.workers else None, persistent_workers=bool(cfg.workers))
+    t0 = time.time() - elapsed_before
+    limit_s = cfg.time_limit_min * 60
+    log = open(cfg.out / "train.log", "a")
 
-    def save() -> None:
-        tmp = args.out / "last.pt.tmp"
+    def record(rec: dict) -> None:
+        log.write(json.dumps(rec) + "\n")
+        log.flush()
+
+    def save(path: Path, score: float) -> None:
+        tmp = path.with_suffix(".pt.tmp")
         torch.save({"model": model.state_dict(), "loss": crit.state_dict(), "optimizer": opt.state_dict(),
-                    "step": step, "elapsed_s": time.time() - t0, "args": {k: str(v) for k, v in vars(args).items()},
-                    "classes": list(DEFAULT_CLASSES)}, tmp)
-        os.replace(tmp, last)
+                    "step": step, "elapsed_s": time.time() - t0, "best_score": score, "bn_frozen": bn_frozen,
+                    "config": {k: str(v) for k, v in asdict(cfg).items()}, "classes": list(cfg.classes),
+                    "arch": cfg.arch}, tmp)
+        os.replace(tmp, path)
 
-    model.train()
+    def train_mode() -> None:
+        model.train()
+        if bn_frozen:
+            freeze_batchnorm(model)
+
+    train_mode()
     running: dict[str, float] = {}
-    for batch in loader:
-        if step >= args.steps:
+    t_log, step_log = time.time(), step
+    val_result: dict = {}
+    for batch in _unwrapped(loader):
+        if step >= steps_total:
             break
+        frac = (time.time() - t0) / limit_s if limit_s else 0.0
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, args.steps, args.lr,
-                            time_fraction=(time.time() - t0) / limit_s if limit_s else 0.0)
-        out = model(batch["images"])
-        loss, parts = crit(out, batch)
+            g["lr"] = lr_at(step, steps_total, cfg.lr, cfg.warmup, frac)
+        batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+        loss, parts = crit(model(batch["images"]), batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        torch.nn.utils.clip_grad_norm_(params, 10.0)
         opt.step()
         step += 1
         for k, v in parts.items():
             running[k] = running.get(k, 0.0) + v
-        if step % args.log_every == 0:
-            rec = {k: round(v / args.log_every, 4) for k, v in running.items()}
-            rec.update(step=step, lr=round(opt.param_groups[0]["lr"], 6), elapsed_s=round(time.time() - t0, 1),
-                       s_det=round(float(crit.s_det), 3), s_id=round(float(crit.s_id), 3))
-            print(json.dumps(rec), flush=True)
-            log.write(json.dumps(rec) + "\n")
-            log.flush()
-            running = {}
-        if step % args.ckpt_every == 0:
-            save()
+        if step % cfg.log_every == 0 or step == steps_total:
+            n = step - step_log
+            rate = n / max(time.time() - t_log, 1e-9)
+            rec = {k: round(v / n, 4) for k, v in running.items()}
+            eta = (steps_total - step) / max(rate, 1e-9)
+            if limit_s:
+                eta = min(eta, max(0.0, limit_s - (time.time() - t0)))
+            rec.update(step=step, lr=round(opt.param_groups[0]["lr"], 6), it_s=round(rate, 3),
+                       elapsed_s=round(time.time() - t0, 1), eta_s=round(eta))
+            record(rec)
+            terms = " ".join(f"{k} {rec[k]:.3f}" for k in ("hm", "wh", "reg", "wholemap", "nce", "idcls"))
+            echo(f"step {step}/{steps_total}  loss {rec['loss']:.3f} ({terms})  {rate:.2f} it/s  "
+                 f"ETA {int(eta // 60)}m{int(eta % 60):02d}s")
+            running, t_log, step_log = {}, time.time(), step
+        if cfg.val and (step % cfg.val_every == 0 or step == steps_total):
+            val_result = validate(model, cfg, device, echo)
+            record({"step": step, "val": val_result})
+            train_mode()
+            if val_result["score"] > best_score:
+                best_score = val_result["score"]
+                save(best, best_score)
+        if step % cfg.ckpt_every == 0:
+            save(last, best_score)
         if limit_s and time.time() - t0 > limit_s:
-            print(f"time limit reached at step {step}", flush=True)
+            echo(f"time limit reached at step {step}")
+            if cfg.val and step % cfg.val_every != 0:
+                val_result = validate(model, cfg, device, echo)
+                record({"step": step, "val": val_result})
+                if val_result["score"] > best_score:
+                    best_score = val_result["score"]
+                    save(best, best_score)
             break
-    save()
-    print(f"saved {last} at step {step} after {time.time() - t0:.0f} s", flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    save(last, best_score)
+    log.close()
+    echo(f"saved {last} at step {step} after {time.time() - t0:.0f} s")
+    return export_run(cfg, best if best.exists() else last, echo)

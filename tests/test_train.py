@@ -1,4 +1,5 @@
-"""The default model's training pieces: FairMOT targets, losses, and a short run that learns."""
+"""Training pieces: FairMOT targets from the pair sampler, the cross-frame ReID losses (hand
+values), the whole-map ReID measure, folded-ONNX initialisation, and a short run that learns."""
 from __future__ import annotations
 
 import math
@@ -8,9 +9,13 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from export.data import SynthStream, draw_gaussian, gaussian_radius  # noqa: E402
+from amot_cli.detect.preprocess import Letterbox  # noqa: E402
+from amot_cli.metrics.reid import ReidAccumulator, boxes_to_cells  # noqa: E402
+from export.data import draw_gaussian, gaussian_radius  # noqa: E402
+from export.datasets import LabelledFrame  # noqa: E402
 from export.jde_small import DEFAULT_CLASSES, JDESmall  # noqa: E402
-from export.losses import JDELoss, focal_loss, gather  # noqa: E402
+from export.losses import PairLoss, central_cells, focal_loss, gather, info_nce, whole_map_loss  # noqa: E402
+from export.pairs import PairSampler, SamplerConfig  # noqa: E402
 
 
 def test_gaussian_radius_and_splat() -> None:
@@ -24,17 +29,47 @@ def test_gaussian_radius_and_splat() -> None:
     assert hm[0, 0] == 1.0 and hm[3, 3] == 1.0
 
 
-def test_targets_match_the_ground_truth() -> None:
-    stream = SynthStream(seed=3, classes=DEFAULT_CLASSES, crop_hw=(128, 224), pool=1)
-    x, t = stream.sample()
-    assert x.shape == (3, 128, 224) and 0.0 <= x.min() and x.max() <= 1.0
-    n = int(t["mask"].sum())
-    assert n > 0
-    hm = t["hm"].reshape(len(DEFAULT_CLASSES), -1)
-    # every object's centre cell is a heatmap peak of 1 in some class channel
-    assert np.all(hm[:, t["ind"][:n]].max(axis=0) == 1.0)
-    assert np.all(t["wh"][:n] > 0) and np.all((t["reg"][:n] >= 0) & (t["reg"][:n] < 1))
-    assert np.all(t["ids"][:n] >= 0) and np.all(t["ids"][n:] == -1)
+class _TwoFrames:
+    """A source that always returns the same two hand-made frames."""
+
+    name = "hand"
+
+    def __init__(self, a: LabelledFrame, b: LabelledFrame) -> None:
+        self.frames = (a, b)
+
+    def pair(self, rng, max_gap):
+        return self.frames
+
+
+def _frame(boxes, ids, classes, ignore=(), key="s", categories=frozenset(range(1, 11))) -> LabelledFrame:
+    # 128x224 image: letterboxed into 64x112 it is halved with no padding
+    return LabelledFrame(np.full((128, 224, 3), 100, np.uint8), np.array(boxes, np.float64).reshape(-1, 4),
+                         np.array(ids, np.int64), np.array(classes, np.int64), np.ones(len(ids), np.float32),
+                         np.array(ignore, np.float64).reshape(-1, 4), key, categories)
+
+
+def test_pair_sampler_targets_hand_values() -> None:
+    a = _frame([[40, 40, 24, 16], [100, 8, 16, 16]], [7, 9], [4, 1], ignore=[[160, 64, 64, 64]])
+    b = _frame([[48, 40, 24, 16]], [7], [4], categories=frozenset({4, 6, 9}))
+    cfg = SamplerConfig(input_hw=(64, 112), crop_hw=(64, 112), scale_range=(1.0, 1.0), flip_prob=0.0)
+    s = PairSampler([_TwoFrames(a, b)], DEFAULT_CLASSES, cfg, seed=0)
+    batch = s.batch(1)
+    assert batch["images"].shape == (2, 3, 64, 112)
+    ta = {k: v[0] for k, v in batch.items()}
+    tb = {k: v[1] for k, v in batch.items()}
+    # car of A: letterbox x0.5 -> (20, 20, 12, 8) px -> centre (26, 24) px = cell (6.5, 6.0)
+    assert ta["mask"].sum() == 2 and ta["ind"][0] == 6 * 28 + 6
+    np.testing.assert_allclose(ta["wh"][0], [3.0, 2.0])
+    np.testing.assert_allclose(ta["reg"][0], [0.5, 0.0])
+    np.testing.assert_allclose(ta["box_cells"][0], [5.0, 5.0, 8.0, 7.0])
+    assert ta["hm"][1, 6, 6] == 1.0 and ta["hm"][0, 6, 6] < 1.0  # channel 1 = car
+    # ignored region (80, 32, 32, 32) px = cells x 20..27, y 8..15 (cell centres inside)
+    assert ta["ignore"][8:16, 20:28].all() and ta["ignore"].sum() == 64
+    # the same object has the same key in both frames, another object another key
+    assert ta["keys"][0] == tb["keys"][0] != ta["keys"][1]
+    assert tb["ind"][0] == 6 * 28 + 7
+    np.testing.assert_array_equal(ta["hm_valid"], [1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(tb["hm_valid"], [0, 1, 0, 1, 1])  # UAVDT-like: no pedestrian/van
 
 
 def test_focal_loss_and_gather_hand_values() -> None:
@@ -43,26 +78,96 @@ def test_focal_loss_and_gather_hand_values() -> None:
     logits = torch.zeros(1, 1, 2, 2)  # p = 0.5 everywhere
     # pos: log(.5)*(.5)^2; 3 neg cells: log(.5)*(.5)^2*(1-0)^4 -> -(4 * 0.25 * log .5) / 1
     assert float(focal_loss(logits, gt)) == pytest.approx(-math.log(0.5), rel=1e-5)
+    w = torch.ones(1, 1, 2, 2)
+    w[0, 0, 1, 1] = 0.0  # one ignored negative cell
+    assert float(focal_loss(logits, gt, w)) == pytest.approx(-0.75 * math.log(0.5), rel=1e-5)
     feat = torch.arange(8.0).view(1, 2, 2, 2)
     np.testing.assert_allclose(gather(feat, torch.tensor([[3, 0]])).numpy(), [[[3, 7], [0, 4]]])
 
 
-def test_a_few_steps_lower_the_loss() -> None:
+def test_whole_map_and_info_nce_hand_values() -> None:
+    pos = central_cells(torch.tensor([[1.0, 0.0, 3.0, 2.0]]), torch.tensor([5]), (2, 4), 0.5)
+    # central half of the box x 1..3, y 0..2: cell centres x 1.5 and 2.5, y 0.5 and 1.5
+    np.testing.assert_array_equal(pos.numpy().reshape(2, 4), [[0, 1, 1, 0], [0, 1, 1, 0]])
+    # a 1-d map of 3 cells with scores 0, 1, 2 (tau 1): target the last two, cell 0 ignored or not
+    emb = torch.tensor([[1.0]])
+    id_map = torch.tensor([[0.0, 1.0, 2.0]])
+    target = torch.tensor([[False, True, True]])
+    full = math.log(1 + math.e + math.e ** 2) - math.log(math.e + math.e ** 2)
+    assert float(whole_map_loss(emb, id_map, target, torch.ones(3, dtype=torch.bool), 1.0)) == pytest.approx(full, rel=1e-5)
+    assert float(whole_map_loss(emb, id_map, target, torch.tensor([False, True, True]), 1.0)) == pytest.approx(0.0, abs=1e-6)
+    # InfoNCE: A objects (keys 1, 2), B objects (keys 2, 5, 1); scores e_a . e_b with tau 1
+    ea, eb = torch.tensor([[1.0, 0.0], [0.0, 1.0]]), torch.tensor([[0.0, 1.0], [0.6, 0.8], [1.0, 0.0]])
+    loss = info_nce(ea, eb, torch.tensor([1, 2]), torch.tensor([2, 5, 1]), 1.0)
+    la = (-math.log(math.e / (1 + math.exp(0.6) + math.e)) - math.log(math.e / (math.e + math.exp(0.8) + 1))) / 2
+    lb = (-math.log(math.e / (1 + math.e)) - math.log(math.e / (math.e + 1))) / 2  # columns keys 2 and 1
+    assert float(loss) == pytest.approx(0.5 * (la + lb), rel=1e-5)
+    assert info_nce(ea, eb, torch.tensor([3, 4]), torch.tensor([2, 5, 1]), 1.0) is None
+
+
+def test_reid_measure_hand_values() -> None:
+    lb = Letterbox(ratio=0.5, pad_x=0.0, pad_y=4.0)
+    np.testing.assert_allclose(boxes_to_cells(np.array([[8.0, 8.0, 16.0, 8.0]]), lb, 4), [[1, 2, 3, 3]])
+    acc = ReidAccumulator(gaps=(1,))
+    a = np.zeros((2, 4, 4), np.float32)
+    a[0, 1, 1] = 1.0  # object 1's centre embedding (1, 0)
+    a[1, 2, 3] = 1.0  # object 2's (0, 1)
+    acc.add(a, np.array([[1.0, 1.0, 2.0, 2.0], [3.0, 2.0, 4.0, 3.0]]), np.array([1, 2]))
+    b = np.full((2, 4, 4), 0.01, np.float32)
+    b[0, 1, 2] = 1.0  # object 1 moved one cell right and still peaks inside its box
+    b[1, 0, 0] = 1.0  # object 2's peak lands in the background corner, outside its box
+    b[0, 3, 3] = 0.5  # object 2's own centre cell in B looks like object 1
+    b[1, 3, 3] = 0.1
+    acc.add(b, np.array([[2.0, 1.0, 3.0, 2.0], [3.0, 3.0, 4.0, 4.0]]), np.array([1, 2]))
+    r = acc.result()[1]
+    assert r["queries"] == 2 and r["self_localisation"] == 0.5
+    # nearest object of B: object 1 -> its own centre (2, 1); object 2 -> object 2's centre
+    # (3, 3) scores 0.1 / |(0.5, 0.1)| against 0.01 / |(1, .01)| of object 1: right
+    assert r["identity_accuracy"] == 1.0
+
+
+def test_folded_onnx_reproduces_the_bundled_model() -> None:
+    ort = pytest.importorskip("onnxruntime")
+    from amot_cli.detect.onnx_model import default_model_path
+    from export.jde_small import build, load_folded_onnx
+
+    path = default_model_path("amot-synth-s.onnx")
+    model = build("jde-small", len(DEFAULT_CLASSES))
+    assert load_folded_onnx(model, str(path)) == []
+    x = torch.rand(1, 3, 64, 96)
+    out = model.eval()(x)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    ref = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"images": x.numpy()})))
+    np.testing.assert_allclose(torch.sigmoid(out["hm"]).detach().numpy(), ref["hm"], atol=1e-5)
+    np.testing.assert_allclose(out["id"].detach().numpy(), ref["id"], atol=1e-4)
+    other = build("jde-small", 3)
+    assert load_folded_onnx(other, str(path)) == ["hm"]  # a different class count keeps its own hm
+
+
+def test_a_few_steps_lower_the_pair_losses() -> None:
     torch.manual_seed(0)
-    stream = SynthStream(seed=5, classes=DEFAULT_CLASSES, crop_hw=(128, 224), pool=1, num_ids=500)
-    b = stream.batch(4)
-    batch = {k: torch.from_numpy(v) for k, v in vars(b).items()}
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 255, (128, 224, 3), dtype=np.uint8)
+    boxes = [[20, 30, 24, 16], [120, 60, 20, 14], [60, 90, 10, 22]]
+    a = _frame(boxes, [1, 2, 3], [4, 5, 1])
+    b = _frame([[x + 6, y + 2, w, h] for x, y, w, h in boxes], [1, 2, 3], [4, 5, 1])
+    a.image_bgr = img
+    b.image_bgr = np.roll(img, 6, axis=1)
+    cfg = SamplerConfig(input_hw=(64, 112), crop_hw=(64, 112), scale_range=(1.0, 1.0), flip_prob=0.0)
+    batch = {k: torch.from_numpy(v) for k, v in PairSampler([_TwoFrames(a, b)], DEFAULT_CLASSES, cfg).batch(2).items()}
     model = JDESmall(len(DEFAULT_CLASSES))
-    crit = JDELoss(128, 500)
+    crit = PairLoss(128, 100, classifier=True)
     opt = torch.optim.Adam(list(model.parameters()) + list(crit.parameters()), lr=2e-3)
-    losses = []
+    first = last = None
     for _ in range(12):
         loss, parts = crit(model(batch["images"]), batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(parts["loss"])
-    assert losses[-1] < 0.7 * losses[0]
+        first = first or parts
+        last = parts
+    for k in ("loss", "hm", "wholemap", "nce", "idcls"):
+        assert last[k] < 0.8 * first[k], k
     out = model.eval()(torch.zeros(1, 3, 64, 96))
     assert {k: tuple(v.shape) for k, v in out.items()} == {
         "hm": (1, 5, 16, 24), "wh": (1, 2, 16, 24), "reg": (1, 2, 16, 24), "id": (1, 128, 16, 24)}

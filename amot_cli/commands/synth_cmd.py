@@ -1,4 +1,5 @@
-"""``amot synth``: render synthetic UAV sequences with ground truth (MOTChallenge layout)."""
+"""``amot synth``: render synthetic UAV sequences with ground truth (MOTChallenge, VisDrone-MOT
+or UAVDT layout)."""
 from __future__ import annotations
 
 import time
@@ -28,21 +29,25 @@ def parse_size(text: str) -> tuple[int, int]:
 @click.option("--size", default="1280x720", show_default=True, help="WIDTHxHEIGHT in pixels.")
 @click.option("--fps", type=click.FloatRange(1, 240), default=30.0, show_default=True)
 @click.option("--preset", type=click.Choice(sorted(PRESETS)), default="uav", show_default=True)
+@click.option("--layout", type=click.Choice(["mot", "visdrone", "uavdt"]), default="mot", show_default=True,
+              help="Folder layout and annotation format of the data set to imitate.")
 @click.option("--video/--no-video", default=False, help="Also write OUT_DIR/<seq>.mp4 (H.264).")
 @click.option("--overwrite", is_flag=True, help="Replace existing sequences of the same name.")
 @click.option("--quiet", is_flag=True)
 def synth(out_dir: str, num_seqs: int, frames: int, seed: int, size: str, fps: float, preset: str,
-          video: bool, overwrite: bool, quiet: bool) -> None:
+          layout: str, video: bool, overwrite: bool, quiet: bool) -> None:
     """Render synthetic UAV sequences with ground truth into OUT_DIR.
 
-    Each sequence is OUT_DIR/<seq>/img1/*.jpg + gt/gt.txt + seqinfo.ini. The same seed gives
-    identical output.
+    mot: OUT_DIR/<seq>/img1/*.jpg + gt/gt.txt + seqinfo.ini; visdrone: OUT_DIR/sequences/<seq>/
+    + annotations/<seq>.txt; uavdt: OUT_DIR/UAV-benchmark-M/<seq>/ + GT/<seq>_gt_whole.txt and
+    _gt_ignore.txt. The same seed gives identical output.
     """
     from amot_cli.synth.writer import write_sequences
 
     wh = parse_size(size)
     t0 = time.perf_counter()
-    written = write_sequences(out_dir, num_seqs, frames, seed, preset, wh, fps, video, overwrite)
+    written = write_sequences(out_dir, num_seqs, frames, seed, preset, wh, fps, video, overwrite,
+                              layout)
     dt = time.perf_counter() - t0
     if not quiet:
         for seq in written:

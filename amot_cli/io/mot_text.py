@@ -98,11 +98,19 @@ def _split(line: str) -> list[str]:
 
 def _parse_rows(path: str | os.PathLike[str], allowed_cols: Sequence[int],
                 defaults: Sequence[float]) -> NDArray[np.float64]:
-    """Parse a numeric text table into (N, len(defaults)) float64, padding short rows.
+    """Parse a numeric text table into (N, len(defaults)) float64 (see :func:`parse_table`)."""
+    return parse_table(path, allowed_cols, defaults)[0]
+
+
+def parse_table(path: str | os.PathLike[str], allowed_cols: Sequence[int],
+                defaults: Sequence[float]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Parse a numeric text table -> ((N, len(defaults)) float64 values, (N,) 1-based line
+    numbers), padding short rows.
 
     ``allowed_cols`` are the accepted field counts; missing trailing columns take
     ``defaults``; extra columns beyond ``len(defaults)`` are dropped. Validates frame >= 1,
-    integral frame and id, finite box values and w, h >= 0.
+    integral frame and id, finite box values and w, h >= 0. The line numbers let callers
+    that check more name the offending line too.
     """
     name = str(path)
     try:
@@ -121,7 +129,7 @@ def _parse_rows(path: str | os.PathLike[str], allowed_cols: Sequence[int],
             rows.append(_split(stripped))
             line_no.append(i + 1)
     if not rows:
-        return np.zeros((0, width), np.float64)
+        return np.zeros((0, width), np.float64), np.zeros(0, np.int64)
 
     counts = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
     bad = ~np.isin(counts, np.asarray(allowed_cols))
@@ -164,7 +172,7 @@ def _parse_rows(path: str | os.PathLike[str], allowed_cols: Sequence[int],
     fail(values[:, 0] < 1, "frame must be >= 1")
     fail(values[:, 1] != np.floor(values[:, 1]), "id must be an integer")
     fail((values[:, 4] < 0) | (values[:, 5] < 0), "negative box width or height")
-    return values
+    return values, np.asarray(line_no, np.int64)
 
 
 def _table(values: NDArray[np.float64], vis_col: int | None) -> MotTable:

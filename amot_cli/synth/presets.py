@@ -40,6 +40,9 @@ class SceneConfig:
     jpeg_quality: tuple[int, int] = (70, 95)  # on-the-fly JPEG artefacts (render API only)
     num_ignore_regions: int = 0       # VisDrone-style ignored regions (parking lots)
     min_visibility: float = 0.25      # gt rows below this get conf flag 0 (not evaluated)
+    # relative shares of car, van, truck, bus among new vehicles; None = the world's defaults
+    # (0.62, 0.16, 0.11, 0.11). Training uses more vans; the presets keep the defaults.
+    vehicle_shares: tuple[float, float, float, float] | None = None
 
     def with_overrides(self, **overrides: object) -> "SceneConfig":
         names = {f.name for f in fields(self)}

@@ -70,7 +70,8 @@ class Traffic:
             self.size_px[i] = np.array(PEDESTRIAN_SIZE_M) * ppm * rng.uniform(0.9, 1.1)
         else:
             cats = list(VEHICLE_TYPES)
-            share = np.array([VEHICLE_TYPES[c][2] for c in cats])
+            share = np.array(cfg.vehicle_shares if cfg.vehicle_shares is not None
+                             else [VEHICLE_TYPES[c][2] for c in cats], np.float64)
             cat = int(rng.choice(cats, p=share / share.sum()))
             self.classes[i] = cat
             length_m, width_m, _ = VEHICLE_TYPES[cat]

@@ -1,0 +1,156 @@
+"""``amot train``: train a small JDE model on the user's UAV data (and/or synthetic scenes).
+
+torch is imported only when the command runs (the optional ``amot[export]`` extra); without
+it the command says how to install it.
+"""
+from __future__ import annotations
+
+import importlib.util
+import shlex
+from pathlib import Path
+
+import click
+
+from amot_cli.errors import AmotError
+
+
+def _installed(module: str) -> bool:
+    """Whether ``module`` can be imported, without importing it."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _command_line(ctx: click.Context) -> str:
+    """The options this run was given (defaults left out), as a command line."""
+    parts = ["amot", "train"]
+    for p in ctx.command.params:
+        value = ctx.params.get(p.name)
+        if value is None or value == () or value == p.default:
+            continue
+        if isinstance(p, click.Option) and p.is_flag:
+            if value or p.secondary_opts:
+                parts.append(p.opts[0] if value else p.secondary_opts[0])
+        else:
+            for v in value if isinstance(value, tuple) else (value,):
+                parts += [p.opts[0], shlex.quote(str(v))]
+    return " ".join(parts)
+
+
+def _hw(text: str, what: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise AmotError(f"{what} must look like 384x672 (HxW), not {text!r}") from None
+    if h <= 0 or w <= 0 or h % 32 or w % 32:
+        raise AmotError(f"{what} {text}: height and width must be positive multiples of 32")
+    return h, w
+
+
+def _weights(spec: str | None, classes: tuple[str, ...], option: str = "--class-weight") -> dict[str, float]:
+    """'van=2,truck=1.5' -> {name: weight} for names in ``classes`` (weights >= 0)."""
+    out: dict[str, float] = {}
+    for item in (spec or "").split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise AmotError(f"{option} {spec}: expected NAME=WEIGHT items such as van=2") from None
+        if name.strip() not in classes:
+            raise AmotError(f"{option}: {name.strip()!r} is not one of {', '.join(classes)}")
+        if out[name.strip()] < 0:
+            raise AmotError(f"{option}: weights must be >= 0")
+    return out
+
+
+@click.command("train")
+@click.option("--data", "data", multiple=True, type=click.Path(path_type=Path),
+              help="Data folder in VisDrone-MOT, UAVDT or MOTChallenge layout (repeatable).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
+@click.option("--init", "init", default="synth", show_default=True,
+              help="synth (the bundled amot-synth-s weights) | none | PATH.pt | PATH.onnx")
+@click.option("--arch", type=click.Choice(["jde-small", "jde-medium"]), default="jde-small", show_default=True)
+@click.option("--classes", default=None, help="Comma-separated VisDrone class names in hm order "
+              "(default: pedestrian,car,van,truck,bus).")
+@click.option("--input", "input_size", default="384x672", show_default=True, help="Letterbox size HxW.")
+@click.option("--crop", "crop_size", default="256x448", show_default=True, help="Training crop HxW.")
+@click.option("--steps", type=click.IntRange(1), default=None, help="Training steps (batches).")
+@click.option("--epochs", type=click.FloatRange(0, min_open=True), default=None,
+              help="Passes over the frames of --data (alternative to --steps).")
+@click.option("--batch", type=click.IntRange(1), default=4, show_default=True, help="Pairs of frames per batch.")
+@click.option("--lr", type=click.FloatRange(0, min_open=True), default=1e-3, show_default=True)
+@click.option("--device", default="cpu", show_default=True, help="cpu | cuda | cuda:N")
+@click.option("--val", "val", multiple=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Validation folder (any layout; repeatable).")
+@click.option("--val-every", type=click.IntRange(1), default=500, show_default=True)
+@click.option("--val-frames", type=click.IntRange(4), default=40, show_default=True, help="Frames per val sequence.")
+@click.option("--resume", is_flag=True, help="Continue OUT/last.pt.")
+@click.option("--freeze", type=click.Choice(["none", "backbone"]), default="none", show_default=True)
+@click.option("--synth-ratio", type=click.FloatRange(0, 1), default=None,
+              help="Share of pairs from the synthetic stream (default: 1 without --data, 0 with).")
+@click.option("--mot-classes", type=click.Choice(["visdrone", "mot17"]), default="visdrone", show_default=True,
+              help="How the class column of MOTChallenge gt.txt files is numbered.")
+@click.option("--id-classifier/--no-id-classifier", default=False, show_default=True,
+              help="Add FairMOT's identity classifier loss.")
+@click.option("--class-weight", default=None, help="Heatmap loss weights, e.g. van=2.")
+@click.option("--synth-presets", default="uav=0.6,hard=0.25,easy=0.15", show_default=True,
+              help="Preset shares of the synthetic stream.")
+@click.option("--van-share", type=click.FloatRange(0, 1), default=None,
+              help="Share of vans among synthetic vehicles (default: the generator's 0.16).")
+@click.option("--max-gap", type=click.IntRange(1), default=10, show_default=True, help="Frames between a pair's two.")
+@click.option("--time-limit-min", type=click.FloatRange(0), default=0.0, help="Stop (and export) after this long.")
+@click.option("--workers", type=click.IntRange(0), default=1, show_default=True, help="Data worker processes.")
+@click.option("--threads", type=click.IntRange(1), default=2, show_default=True, help="torch CPU threads.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--log-every", type=click.IntRange(1), default=20, show_default=True)
+@click.option("--ckpt-every", type=click.IntRange(1), default=200, show_default=True)
+@click.option("--int8/--no-int8", default=True, show_default=True, help="Also write the static int8 model.")
+def train(data: tuple[Path, ...], out: Path, init: str, arch: str, classes: str | None, input_size: str,
+          crop_size: str, steps: int | None, epochs: float | None, batch: int, lr: float, device: str,
+          val: tuple[Path, ...], val_every: int, val_frames: int, resume: bool, freeze: str,
+          synth_ratio: float | None, mot_classes: str, id_classifier: bool, class_weight: str | None,
+          synth_presets: str, van_share: float | None, max_gap: int, time_limit_min: float, workers: int, threads: int,
+          seed: int, log_every: int, ckpt_every: int, int8: bool) -> None:
+    """Train a JDE model on pairs of frames and export it to a contract ONNX model (+ int8).
+
+    Writes OUT/last.pt, OUT/best.pt (with --val), OUT/train.log (JSON lines), OUT/model.onnx,
+    OUT/model-int8.onnx and OUT/MODEL_CARD.md.
+    """
+    missing = [m for m in ("torch", "onnx") if not _installed(m)]
+    if missing:
+        raise AmotError(f"amot train needs {' and '.join(missing)}: pip install 'amot[export]'")
+    if steps is None and epochs is None:
+        raise AmotError("give --steps N or --epochs N")
+    for d in data:
+        if not d.is_dir():
+            raise AmotError(f"--data {d}: no such folder")
+    from export.jde_small import DEFAULT_CLASSES
+    from export.train import TrainConfig, run_training
+
+    names = tuple(c.strip() for c in classes.split(",") if c.strip()) if classes else DEFAULT_CLASSES
+    shares = None
+    if van_share is not None:  # vans take van_share; car, truck, bus keep their relative shares
+        from amot_cli.synth.world import VEHICLE_TYPES
+
+        rest = {c: VEHICLE_TYPES[c][2] for c in (4, 6, 9)}
+        k = (1 - van_share) / sum(rest.values())
+        shares = (rest[4] * k, van_share, rest[6] * k, rest[9] * k)
+    from amot_cli.synth.presets import PRESETS
+
+    presets = _weights(synth_presets, tuple(PRESETS), "--synth-presets")
+    if not presets or sum(presets.values()) <= 0:
+        raise AmotError("--synth-presets: give at least one positive share, e.g. uav=1")
+    cfg = TrainConfig(out=out, data=list(data), synth_ratio=synth_ratio, synth_vehicle_shares=shares,
+                      synth_presets=presets,
+                      mot_classes=mot_classes, init=init, arch=arch, classes=names,
+                      input_hw=_hw(input_size, "--input"), crop_hw=_hw(crop_size, "--crop"), steps=steps,
+                      epochs=epochs, batch=batch, lr=lr, device=device, freeze=freeze, id_classifier=id_classifier,
+                      class_weights=_weights(class_weight, names), max_gap=max_gap, val=list(val),
+                      val_every=val_every, val_frames=val_frames, resume=resume, seed=seed, threads=threads,
+                      workers=workers, log_every=log_every, ckpt_every=ckpt_every, time_limit_min=time_limit_min,
+                      int8=int8, command=_command_line(click.get_current_context()))
+    summary = run_training(cfg, echo=lambda line: click.echo(line))
+    click.echo(f"done: {', '.join(summary['onnx'])} (from {summary['checkpoint']}, step {summary['step']})")

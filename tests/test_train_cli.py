@@ -1,0 +1,74 @@
+"""``amot train`` end to end on data written by ``amot synth --layout visdrone``, then ``amot
+track`` with the model it wrote; and the command without torch."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import run_amot
+
+pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+
+def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
+    from amot_cli.detect.onnx_model import OnnxDetector
+
+    data, run = tmp_path / "vd", tmp_path / "run"
+    assert run_amot(["synth", data, "--layout", "visdrone", "--num-seqs", "2", "--frames", "6",
+                     "--size", "320x192", "--seed", "3", "--quiet"]) == 0
+    assert run_amot(["train", "--data", data, "--out", run, "--steps", "4", "--batch", "1", "--input", "96x160",
+                     "--crop", "96x160", "--workers", "0", "--threads", "1", "--log-every", "2", "--val", data,
+                     "--val-every", "4", "--val-frames", "4", "--ckpt-every", "2"]) == 0
+    records = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
+    steps = [r for r in records if "loss" in r]
+    assert [r["step"] for r in steps] == [2, 4]
+    assert all(r[k] > 0 for r in steps for k in ("hm", "wh", "wholemap", "nce"))
+    val = [r for r in records if "val" in r]
+    assert val and set(val[-1]["val"]["reid"]) == {"1", "3"} and "car" in val[-1]["val"]["ap50"]
+    for name in ("model.onnx", "model-int8.onnx", "best.pt", "last.pt", "MODEL_CARD.md"):
+        assert (run / name).exists(), name
+    det = OnnxDetector(run / "model-int8.onnx", threads=1)
+    assert det.meta.classes == ("pedestrian", "car", "van", "truck", "bus") and det.meta.input_hw == (96, 160)
+    assert "init synth" in det.meta.source
+    assert "amot train --data" in (run / "MODEL_CARD.md").read_text()
+    out = tmp_path / "tracks"
+    assert run_amot(["track", data / "sequences", "-o", out, "--model", run / "model-int8.onnx",
+                     "--no-save-video", "--quiet", "--threads", "1"]) == 0
+    assert len(list(out.rglob("*.txt"))) == 2
+
+
+def test_bad_options_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run_amot(["train", "--out", tmp_path / "r", "--steps", "1", "--input", "100x160"]) == 2
+    assert "multiples of 32" in capsys.readouterr().err
+    assert run_amot(["train", "--out", tmp_path / "r", "--steps", "1", "--data", tmp_path]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("amot: error: ") and "not a VisDrone-MOT" in err and err.count("\n") == 1
+    assert run_amot(["train", "--out", tmp_path / "r", "--epochs", "1"]) == 2
+    assert "--epochs needs --data" in capsys.readouterr().err
+
+
+HIDE_TORCH = """
+import importlib.abc, sys
+class Hide(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('torch', 'onnx'):
+            raise ModuleNotFoundError(name)
+        return None
+sys.meta_path.insert(0, Hide())
+import amot_cli.cli, amot_cli.commands.train_cmd
+assert 'torch' not in sys.modules
+from amot_cli.cli import main
+main(['train', '--out', sys.argv[1], '--steps', '1'])
+"""
+
+
+def test_without_torch_it_says_how_to_install(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-c", HIDE_TORCH, str(tmp_path / "r")], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == "amot: error: amot train needs torch and onnx: pip install 'amot[export]'"
