@@ -1,7 +1,7 @@
 """Whole-map ReID diagnostic of contract ONNX models: what AMC's forward query sees.
 
     python benchmarks/reid.py models/amot-synth-s.onnx [MORE.onnx ...] \
-        --split uav:2000 --split hard:3000 --split uav:7000 --split hard:8000 --num-seqs 10 --frames 80
+        --split uav:2000 --split hard:3000 --split uav:7000:4 --split hard:8000:4 --num-seqs 10 --frames 80
 
 For every object visible (ground-truth visibility >= the preset's threshold) in frame t and
 t + gap of held-out synthetic sequences (``amot synth --preset P --seed S`` rendered in memory,
@@ -46,25 +46,29 @@ def sequence_frames(preset: str, seed: int, index: int, frames: int):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("models", nargs="+")
-    ap.add_argument("--split", action="append", default=None, help="PRESET:SEED (repeatable)")
+    ap.add_argument("--split", action="append", default=None,
+                    help="PRESET:SEED[:NUM_SEQS] (repeatable; NUM_SEQS defaults to --num-seqs)")
     ap.add_argument("--num-seqs", type=int, default=10)
     ap.add_argument("--frames", type=int, default=80)
     ap.add_argument("--gaps", default="1,3")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/reid"))
     args = ap.parse_args(argv)
-    splits = [(s.split(":")[0], int(s.split(":")[1])) for s in (args.split or ["uav:2000", "hard:3000"])]
+    splits = []
+    for text in args.split or ["uav:2000", "hard:3000"]:
+        parts = text.split(":")
+        splits.append((parts[0], int(parts[1]), int(parts[2]) if len(parts) > 2 else args.num_seqs))
     gaps = tuple(int(g) for g in args.gaps.split(","))
     dets = [OnnxDetector(m, threads=args.threads) for m in args.models]
     rows = []
-    for preset, seed in splits:
+    for preset, seed, num_seqs in splits:
         evals = [ModelEvaluator(lambda x, d=d: d.run(x), d.meta, gaps) for d in dets]
-        for k in range(args.num_seqs):
+        for k in range(num_seqs):
             frames = list(sequence_frames(preset, seed, k, args.frames))
             for e in evals:
                 e.add_sequence(frames)
         for m, e in zip(args.models, evals):
-            rows.append({"model": m, "preset": preset, "seed": seed, **e.result()})
+            rows.append({"model": m, "preset": preset, "seed": seed, "num_seqs": num_seqs, **e.result()})
             print(json.dumps(rows[-1]), flush=True)
     result = {"date": dt.datetime.now().isoformat(timespec="seconds"),
               "machine": f"{platform.machine()}, {os.cpu_count()} cores", "command": "python " + " ".join(sys.argv),
@@ -73,14 +77,14 @@ def main(argv: list[str] | None = None) -> int:
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     classes = sorted({c for r in rows for c in r["ap50"]})
     head = " | ".join(f"loc g{g} | id g{g}" for g in gaps)
-    lines = [f"Whole-map ReID diagnostic, {args.num_seqs} x {args.frames} frames per split; {result['date']}, "
+    lines = [f"Whole-map ReID diagnostic, {args.frames} frames per sequence; {result['date']}, "
              f"{result['machine']}", "", f"`{result['command']}`", "",
              f"| model | split | {head} | " + " | ".join(f"AP50 {c}" for c in classes) + " |",
              "|---" * (2 + 2 * len(gaps) + len(classes)) + "|"]
     for r in rows:
         cells = " | ".join(f"{r['reid'][g]['self_localisation']:.3f} | {r['reid'][g]['identity_accuracy']:.3f}"
                            for g in gaps)
-        lines.append(f"| {Path(r['model']).name} | {r['preset']}:{r['seed']} | {cells} | "
+        lines.append(f"| {Path(r['model']).name} | {r['preset']}:{r['seed']} x {r['num_seqs']} | {cells} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes) + " |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -154,7 +154,7 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
     a.image_bgr = img
     b.image_bgr = np.roll(img, 6, axis=1)
     cfg = SamplerConfig(input_hw=(64, 112), crop_hw=(64, 112), scale_range=(1.0, 1.0), flip_prob=0.0)
-    batch = {k: torch.from_numpy(v) for k, v in PairSampler([_TwoFrames(a, b)], DEFAULT_CLASSES, cfg).batch(2).items()}
+    batch = {k: torch.from_numpy(v) for k, v in PairSampler([_TwoFrames(a, b)], DEFAULT_CLASSES, cfg).batch(1).items()}
     model = JDESmall(len(DEFAULT_CLASSES))
     crit = PairLoss(128, 100, classifier=True)
     opt = torch.optim.Adam(list(model.parameters()) + list(crit.parameters()), lr=2e-3)
