@@ -155,19 +155,30 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
     b.image_bgr = np.roll(img, 6, axis=1)
     cfg = SamplerConfig(input_hw=(64, 112), crop_hw=(64, 112), scale_range=(1.0, 1.0), flip_prob=0.0)
     batch = {k: torch.from_numpy(v) for k, v in PairSampler([_TwoFrames(a, b)], DEFAULT_CLASSES, cfg).batch(1).items()}
-    model = JDESmall(len(DEFAULT_CLASSES))
-    crit = PairLoss(128, 100, classifier=True)
-    opt = torch.optim.Adam(list(model.parameters()) + list(crit.parameters()), lr=2e-3)
-    first = last = None
-    for _ in range(12):
-        loss, parts = crit(model(batch["images"]), batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        first = first or parts
-        last = parts
+    model = JDESmall(len(DEFAULT_CLASSES), reid_dim=32, widths=(8, 16, 16, 32, 32), neck=16)  # a small twin
+    crit = PairLoss(32, 100, classifier=True)
+    params = list(model.parameters()) + list(crit.parameters())
+    moments = [torch.zeros_like(q) for q in params]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a tiny net: threads only add contention on a shared machine
+    try:
+        first = last = None
+        for _ in range(15):
+            loss, parts = crit(model(batch["images"]), batch)
+            for q in params:
+                q.grad = None
+            loss.backward()
+            with torch.no_grad():  # RMSprop by hand: torch.optim's first step imports dynamo (seconds)
+                for q, m in zip(params, moments):
+                    if q.grad is not None:
+                        m.mul_(0.9).addcmul_(q.grad, q.grad, value=0.1)
+                        q.sub_(3e-3 * q.grad / (m.sqrt() + 1e-8))
+            first = first or parts
+            last = parts
+    finally:
+        torch.set_num_threads(threads)
     for k in ("loss", "hm", "wholemap", "nce", "idcls"):
         assert last[k] < 0.8 * first[k], k
-    out = model.eval()(torch.zeros(1, 3, 64, 96))
+    out = JDESmall(len(DEFAULT_CLASSES)).eval()(torch.zeros(1, 3, 64, 96))
     assert {k: tuple(v.shape) for k, v in out.items()} == {
         "hm": (1, 5, 16, 24), "wh": (1, 2, 16, 24), "reg": (1, 2, 16, 24), "id": (1, 128, 16, 24)}
