@@ -182,3 +182,18 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
     out = JDESmall(len(DEFAULT_CLASSES)).eval()(torch.zeros(1, 3, 64, 96))
     assert {k: tuple(v.shape) for k, v in out.items()} == {
         "hm": (1, 5, 16, 24), "wh": (1, 2, 16, 24), "reg": (1, 2, 16, 24), "id": (1, 128, 16, 24)}
+
+
+def test_class_heads_are_remapped_by_name() -> None:
+    from export.jde_small import build
+    from export.train import transfer_hm
+
+    src = build("jde-small", 5)
+    dst = build("jde-small", 3)
+    fresh = dst.heads["hm"].weight.detach().clone()
+    copied = transfer_hm(dst, src.state_dict(), list(DEFAULT_CLASSES), ("bus", "tricycle", "car"))
+    assert copied == ["bus", "car"]
+    w_src, w_dst = src.heads["hm"].weight.detach(), dst.heads["hm"].weight.detach()
+    assert torch.equal(w_dst[0], w_src[4]) and torch.equal(w_dst[2], w_src[1])
+    assert torch.equal(w_dst[1], fresh[1])  # a class the source lacks keeps its initialisation
+    assert torch.equal(dst.heads["id"].weight, src.heads["id"].weight)
