@@ -6,14 +6,16 @@ needs torch when it actually runs.
 from __future__ import annotations
 
 import importlib
-import os
 import importlib.util
+import os
 import sys
+import traceback
 
 import click
 
 from amot_cli import __version__
 from amot_cli.errors import AmotError
+from amot_cli.signals import exit_code, signal_name, stop_on_signals
 
 # command name -> (module under amot_cli.commands, attribute, one-line help)
 _COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -71,20 +73,21 @@ def main(argv: list[str] | None = None) -> None:
         os.environ.setdefault(var, "1")
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
     try:
-        cli.main(args=argv, prog_name="amot", standalone_mode=False)
+        with stop_on_signals():  # SIGTERM and SIGHUP stop as cleanly as Ctrl-C
+            cli.main(args=argv, prog_name="amot", standalone_mode=False)
     except click.exceptions.Abort:
-        click.echo("amot: interrupted", err=True)
-        sys.exit(130)
+        click.echo(f"amot: interrupted ({signal_name()})", err=True)
+        sys.exit(exit_code())
     except click.ClickException as exc:
         exc.show()
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except AmotError as exc:
-        if debug:
-            raise
+        if debug:  # the traceback as well, but the same exit code as without --debug
+            traceback.print_exc()
         click.echo(f"amot: error: {exc}", err=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
-        click.echo("amot: interrupted", err=True)
-        sys.exit(130)
+        click.echo(f"amot: interrupted ({signal_name()})", err=True)
+        sys.exit(exit_code())

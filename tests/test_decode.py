@@ -29,6 +29,19 @@ def test_preprocess_rgb_scale_layout() -> None:
     assert x[0, 2].max() == pytest.approx(1.0) and x[0, 0].max() == 0.0  # blue is channel 2 in RGB
 
 
+@pytest.mark.parametrize("order", ["BGR", "RGB"])
+def test_preprocess_mean_std_per_channel(order: str) -> None:
+    # images = (pixels * scale - mean) / std per channel of the model's order, by hand
+    meta = ModelMeta(input_hw=(32, 32), classes=("car",), channel_order=order, input_scale=0.5,
+                     input_mean=(10.0, 20.0, 30.0), input_std=(2.0, 4.0, 8.0), pad_value=0.0)
+    img = np.zeros((32, 32, 3), np.uint8)
+    img[..., 0], img[..., 1], img[..., 2] = 100, 120, 200          # B, G, R
+    x, _ = preprocess(img, meta)
+    pix = (100, 120, 200) if order == "BGR" else (200, 120, 100)
+    want = [(p * 0.5 - m) / s for p, m, s in zip(pix, (10, 20, 30), (2, 4, 8))]
+    np.testing.assert_allclose(x[0, :, 5, 5], want, rtol=1e-6)   # 20, 10, 8.75 for BGR
+
+
 def _outputs(h: int = 8, w: int = 16, classes: int = 2, dim: int = 4, wh_ch: int = 2) -> dict:
     out = {"hm": np.zeros((1, classes, h, w), np.float32), "wh": np.zeros((1, wh_ch, h, w), np.float32),
            "reg": np.zeros((1, 2, h, w), np.float32), "id": np.ones((1, dim, h, w), np.float32)}
@@ -57,7 +70,7 @@ def test_decode_hand_computed_box_and_embedding() -> None:
     np.testing.assert_allclose(reid.cells_to_image(np.array([5 * 16 + 10])), [[82.0, 20.0]], atol=1e-4)
 
 
-def test_decode_ltrb_topk_and_clipping() -> None:
+def test_decode_ltrb_topk_and_no_clipping() -> None:
     meta = ModelMeta(input_hw=(32, 64), classes=("pedestrian", "car"), wh_format="ltrb", reid_dim=4)
     out = _outputs(wh_ch=4)
     for k, (y, x) in enumerate([(1, 1), (4, 4), (6, 12)]):
@@ -67,8 +80,9 @@ def test_decode_ltrb_topk_and_clipping() -> None:
     dets, _ = decode_heads(out, meta, lb, image_hw=(32, 64), min_score=0.1, top_k=2)
     assert len(dets) == 2
     np.testing.assert_allclose(dets.scores, [0.7, 0.6], atol=1e-6)  # best first
-    # cell (12, 6): x1 = (12-1)*4 = 44, y1 = (6-2)*4 = 16, x2 = (12+3)*4 = 60, y2 = (6+4)*4 = 40 -> clip 32
-    np.testing.assert_allclose(dets.boxes_xyxy[0], [44, 16, 60, 32], atol=1e-4)
+    # cell (12, 6): x1 = (12-1)*4 = 44, y1 = (6-2)*4 = 16, x2 = (12+3)*4 = 60, y2 = (6+4)*4 = 40:
+    # past the 32-px image bottom, kept unclipped as FairMOT's post-processing does
+    np.testing.assert_allclose(dets.boxes_xyxy[0], [44, 16, 60, 40], atol=1e-4)
 
 
 def test_peak_nms_keeps_only_local_maxima() -> None:

@@ -64,7 +64,7 @@ def test_select_candidates_best_kept_class_threshold_and_cap() -> None:
 
 def test_embeddings_at_clips_to_the_map() -> None:
     reid = np.arange(2 * 6, dtype=np.float32).reshape(2, 6)   # map 2x3, stride 4
-    frame = ReidFrame(reid, np.full((2, 6), 0.5, np.float32), (2, 3), 4)
+    frame = ReidFrame(reid, np.full((2, 6), 0.5, np.float32), (2, 3), 4, normalised=True)  # raw values
     pts = np.array([[5.0, 1.0], [100.0, 100.0], [-3.0, 7.9]])   # cells (1,0), clipped (2,1), (0,1)
     np.testing.assert_array_equal(embeddings_at(frame, pts), reid[:, [1, 5, 3]].T)
     assert embeddings_at(None, pts).shape == (3, 0)

@@ -24,7 +24,7 @@ def _run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
 def test_info_text(contract_model: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = _run(["info", str(contract_model)], capsys)
     assert code == 0
-    for text in ("toy.onnx", "64x96 (HxW)", "pedestrian (1), car (4)", "stride:", "wh_format:",
+    for text in ("toy.onnx", "96x64 (WIDTHxHEIGHT; amot.input_size 64x96 is H x W)", "pedestrian (1), car (4)", "stride:", "wh_format:",
                  "channel order:", "RGB", "pad value:", "127.5", "reid_dim:", "source:", "tests",
                  "images [1, 3, H, W]", "hm [", "id [", "opset:", "17", "int8 quantised: no",
                  "onnxruntime:", "CPUExecutionProvider"):
@@ -71,3 +71,11 @@ def test_info_default_model(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
     make_contract_model(tmp_path / om.DEFAULT_MODEL_NAME, int8=True)
     code, out, _ = _run(["info"], capsys)
     assert code == 0 and om.DEFAULT_MODEL_NAME in out and "int8 quantised: yes" in out
+
+
+def test_info_lists_the_bundled_models_by_short_name(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run(["info", "synth"], capsys)
+    assert code == 0 and "amot-synth-s-int8.onnx" in out.splitlines()[0]
+    listed = out.split("bundled models:", 1)[1]
+    assert "coco (default): amot-coco-nanodet-int8.onnx" in listed
+    assert "synth: amot-synth-s-int8.onnx" in listed and "synthetic benchmark only" in listed

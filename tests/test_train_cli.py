@@ -21,8 +21,8 @@ def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
     data, run = tmp_path / "vd", tmp_path / "run"
     assert run_amot(["synth", data, "--layout", "visdrone", "--num-seqs", "2", "--frames", "6",
                      "--size", "320x192", "--seed", "3", "--quiet"]) == 0
-    assert run_amot(["train", "--data", data, "--out", run, "--steps", "4", "--batch", "1", "--input", "96x160",
-                     "--crop", "96x160", "--workers", "0", "--threads", "1", "--log-every", "2", "--val", data,
+    assert run_amot(["train", "--data", data, "--out", run, "--steps", "4", "--batch", "1", "--input", "160x96",
+                     "--crop", "160x96", "--workers", "0", "--threads", "1", "--log-every", "2", "--val", data,
                      "--val-every", "4", "--val-frames", "4", "--ckpt-every", "2"]) == 0
     records = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
     steps = [r for r in records if "loss" in r]
@@ -43,7 +43,7 @@ def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
 
 
 def test_bad_options_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert run_amot(["train", "--out", tmp_path / "r", "--steps", "1", "--input", "100x160"]) == 2
+    assert run_amot(["train", "--out", tmp_path / "r", "--steps", "1", "--input", "160x100"]) == 2
     assert "multiples of 32" in capsys.readouterr().err
     assert run_amot(["train", "--out", tmp_path / "r", "--steps", "1", "--data", tmp_path]) == 2
     err = capsys.readouterr().err

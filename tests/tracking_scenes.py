@@ -1,6 +1,7 @@
 """Scene builders for the tracker tests: ground truth -> detections + synthetic ReID maps.
 
-Independent of any network. Ground truth is a list of ``Gt`` frames (the fields of
+Independent of any network. Optional clutter: false detections (det id -1) with random
+boxes and vectors. Ground truth is a list of ``Gt`` frames (the fields of
 ``amot_cli.synth.iter_sequence`` frames: frame, ids, boxes_xywh, classes). Each identity gets a
 random unit vector (look-alike pairs: nearly equal vectors); each frame's embedding of an
 object is that vector + small noise, re-normalised. The map (D, H*W), stride 4, ratio 1, no
@@ -11,6 +12,7 @@ A detection's embedding is the map vector at its centre cell (as in the JDE deco
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,12 +46,15 @@ class SceneOptions:
     size_wh: tuple[int, int] = (640, 384)
     score: float = 0.8
     box_noise_px: float = 0.3
+    box_noise_rel: float = 0.0       # extra corner noise, std as a fraction of the box w / h
     emb_noise: float = 0.01
     lookalikes: list[tuple[int, int]] = field(default_factory=list)   # (id, twin id)
     lookalike_cos: float = 0.95
     missing: set[tuple[int, int]] = field(default_factory=set)  # (frame, id): no detection
     hidden: set[tuple[int, int]] = field(default_factory=set)   # (frame, id): not in the map
     scores: dict[tuple[int, int], float] = field(default_factory=dict)
+    clutter_per_frame: float = 0.0   # mean number (Poisson) of false detections per frame
+    clutter_score: tuple[float, float] = (0.3, 0.7)   # their score range (uniform)
     seed: int = 0
 
 
@@ -74,13 +79,13 @@ def linear_gt(starts_xy: list[tuple[float, float]], velocities_xy: list[tuple[fl
     return out
 
 
-def synth_gt(seed: int = 1, num_frames: int = 60, size_wh: tuple[int, int] = (1280, 720)
-             ) -> list[Gt]:
+def synth_gt(seed: int = 1, num_frames: int = 60, size_wh: tuple[int, int] = (1280, 720),
+             preset: str = "uav") -> list[Gt]:
     """Ground truth from ``amot synth`` (visible objects only)."""
     from amot_cli.synth import iter_sequence
 
     out = []
-    for f in iter_sequence(preset="uav", seed=seed, num_frames=num_frames, size=size_wh,
+    for f in iter_sequence(preset=preset, seed=seed, num_frames=num_frames, size=size_wh,
                            render=False):
         keep = np.asarray(f.visibility) > 0.3
         out.append(Gt(int(f.frame), np.asarray(f.ids)[keep], np.asarray(f.boxes_xywh, float)[keep],
@@ -89,6 +94,11 @@ def synth_gt(seed: int = 1, num_frames: int = 60, size_wh: tuple[int, int] = (12
 
 
 def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFrame]:
+    return list(iter_scene(gt, opt))
+
+
+def iter_scene(gt: list[Gt], opt: SceneOptions | None = None) -> Iterator[SceneFrame]:
+    """``build_scene`` one frame at a time (a 1280x720 map is 57600 x dim floats a frame)."""
     opt = opt or SceneOptions()
     rng = np.random.default_rng(opt.seed)
     w, h = opt.size_wh
@@ -99,7 +109,6 @@ def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFram
     for a, b in opt.lookalikes:   # twin: cos(vec[a], vec[b]) = lookalike_cos
         ortho = _unit(vec[b] - (vec[b] @ vec[a]) * vec[a])
         vec[b] = opt.lookalike_cos * vec[a] + np.sqrt(1 - opt.lookalike_cos ** 2) * ortho
-    frames = []
     for g in gt:
         emap = np.roll(base, int(rng.integers(0, mh * mw)), axis=1)
         reg = np.full((2, mh * mw), 0.5, np.float32)
@@ -122,17 +131,26 @@ def build_scene(gt: list[Gt], opt: SceneOptions | None = None) -> list[SceneFram
             if not inside or (g.frame, oid) in opt.missing or (g.frame, oid) in opt.hidden:
                 continue
             nb = np.array([x, y, x + bw, y + bh]) + opt.box_noise_px * rng.standard_normal(4)
+            if opt.box_noise_rel:
+                nb = nb + opt.box_noise_rel * np.array([bw, bh, bw, bh]) * rng.standard_normal(4)
             boxes.append(nb)
             scores.append(opt.scores.get((g.frame, oid), opt.score))
             classes.append(cls)
             embs.append(e)
             det_ids.append(oid)
+        for _ in range(rng.poisson(opt.clutter_per_frame) if opt.clutter_per_frame else 0):
+            bw, bh = rng.uniform(10, 60, 2)          # a false detection: random box and vector
+            x, y = rng.uniform(0, w - bw), rng.uniform(0, h - bh)
+            boxes.append(np.array([x, y, x + bw, y + bh]))
+            scores.append(float(rng.uniform(*opt.clutter_score)))
+            classes.append(int(rng.choice(g.classes)) if len(g.classes) else 4)
+            embs.append(_unit(rng.standard_normal(opt.dim)).astype(np.float32))
+            det_ids.append(-1)
         dets = Detections(np.array(boxes, np.float32).reshape(-1, 4),
                           np.array(scores, np.float32), np.array(classes, np.int32),
                           np.array(embs, np.float32).reshape(-1, opt.dim))
         reid = ReidFrame(np.ascontiguousarray(emap), reg, (mh, mw), STRIDE)
-        frames.append(SceneFrame(g, dets, reid, np.array(det_ids, np.int64)))
-    return frames
+        yield SceneFrame(g, dets, reid, np.array(det_ids, np.int64))
 
 
 def run(tracker: Tracker, scene: list[SceneFrame], with_reid: bool = True,

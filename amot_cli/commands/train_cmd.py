@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from amot_cli.errors import AmotError
+from amot_cli.sizes import parse_wh
 
 
 def _installed(module: str) -> bool:
@@ -39,12 +40,8 @@ def _command_line(ctx: click.Context) -> str:
 
 
 def _hw(text: str, what: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise AmotError(f"{what} must look like 384x672 (HxW), not {text!r}") from None
-    if h <= 0 or w <= 0 or h % 32 or w % 32:
-        raise AmotError(f"{what} {text}: height and width must be positive multiples of 32")
+    """'672x384' (WIDTHxHEIGHT, amot's one size convention) -> (H, W), multiples of 32."""
+    w, h = parse_wh(text, what, multiple_of=32)
     return h, w
 
 
@@ -75,8 +72,8 @@ def _weights(spec: str | None, classes: tuple[str, ...], option: str = "--class-
 @click.option("--arch", type=click.Choice(["jde-small", "jde-medium"]), default="jde-small", show_default=True)
 @click.option("--classes", default=None, help="Comma-separated VisDrone class names in hm order "
               "(default: pedestrian,car,van,truck,bus).")
-@click.option("--input", "input_size", default="384x672", show_default=True, help="Letterbox size HxW.")
-@click.option("--crop", "crop_size", default="256x448", show_default=True, help="Training crop HxW.")
+@click.option("--input", "input_size", default="672x384", show_default=True, help="Letterbox size WIDTHxHEIGHT.")
+@click.option("--crop", "crop_size", default="448x256", show_default=True, help="Training crop WIDTHxHEIGHT.")
 @click.option("--steps", type=click.IntRange(1), default=None, help="Training steps (batches).")
 @click.option("--epochs", type=click.FloatRange(0, min_open=True), default=None,
               help="Passes over the frames of --data (alternative to --steps).")

@@ -18,8 +18,10 @@ Damaged inputs (behaviour determined with OpenCV 4.x/5.x + its bundled FFmpeg):
   the last start-of-scan marker and raise :class:`FrameReadError` otherwise. Truncated PNGs make
   ``imdecode`` return ``None``, which is also a :class:`FrameReadError`.
 
-FFmpeg's own log lines are silenced (``OPENCV_FFMPEG_LOGLEVEL=-8`` unless already set) because the
-errors are reported through exceptions instead.
+FFmpeg's and OpenCV's own log lines (``[ WARN:0@...] global cap.cpp ...`` for a file no backend
+can open) are silenced -- ``OPENCV_FFMPEG_LOGLEVEL=-8`` and OpenCV's log level FATAL unless the
+user set ``OPENCV_LOG_LEVEL`` -- because the errors are reported through exceptions instead, as
+one line.
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ import re
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import ClassVar, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +42,9 @@ from amot_cli.errors import AmotError
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 import cv2  # noqa: E402  (after the log level, which FFmpeg reads when it is first used)
+
+if "OPENCV_LOG_LEVEL" not in os.environ:  # cv2 may already be imported: set it at run time
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_FATAL)
 
 IMAGE_EXTS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
 VIDEO_EXTS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".ts",
@@ -124,6 +129,22 @@ class FrameSource:
     gt_path: Path | None = None
     gt_format: str | None = None  # "mot" | "visdrone" | None
     images: tuple[Path, ...] = ()
+
+    live: ClassVar[bool] = False    # a live stream (amot_cli.io.streams): no end to wait for
+    read_ahead: ClassVar[int] = 6   # frames the pipeline may decode ahead of the tracker
+
+    @property
+    def location(self) -> str:
+        """Where the frames come from, as the user named it (a path, or a stream URL)."""
+        return str(self.path)
+
+    def stats(self) -> dict:
+        """Source counters for summary.json (a stream's dropped frames, reconnects); {} here."""
+        return {}
+
+    def frame_time(self, frame_no: int) -> float | None:
+        """Unix time at which a live source captured ``frame_no``; None for files."""
+        return None
 
     def frames(self, max_frames: int | None = None, stride: int = 1
                ) -> Iterator[tuple[int, NDArray[np.uint8]]]:

@@ -8,14 +8,21 @@ tracks are Removed at once.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
-from enum import IntEnum
 
 import numpy as np
 from numpy.typing import NDArray
 
 
-class TrackState(IntEnum):
+#: ``Track.last_stage``: how the track got its box on its last update (diagnostics).
+STAGE_NEW, STAGE_MTC, STAGE_1, STAGE_2, STAGE_3, STAGE_UNCONFIRMED = -1, 0, 1, 2, 3, 4
+
+
+class TrackState:
+    """Track states as plain ints (not an IntEnum: comparing and stacking enum members in
+    the per-frame NumPy code costs a dunder-attribute probe of the enum class each time)."""
+
     New = 0
     Tracked = 1
     Lost = 2
@@ -31,16 +38,21 @@ class Track:
     last_center_px (2,): centre of the last matched (or MTC-continued) box, image px (O_trk).
     history: FIFO of frame indices on which the track was updated (MTC state buffer).
     frame_id: last frame it was updated on (matched or continued); start_frame: first frame.
+    expired: it outlived the Lost buffer once (FairMOT's removed list, ``Tracker._expire``);
+    it is dropped the next time it is Lost at the end of a frame.
+    last_stage: ``STAGE_*`` of its last update (new, MTC continuation, association stage).
+    det_box_xyxy (4,): box of the last detection it was started or matched with, image px.
     """
 
     __slots__ = ("track_id", "cls", "state", "is_activated", "mean", "cov", "score",
                  "smooth_emb", "curr_emb", "last_center_px", "history", "frame_id",
-                 "start_frame", "tracklet_len", "continued")
+                 "start_frame", "tracklet_len", "continued", "expired", "last_stage",
+                 "det_box_xyxy")
 
     def __init__(self, track_id: int, cls: int, mean: NDArray[np.float64],
                  cov: NDArray[np.float64], score: float, emb: NDArray[np.float32],
                  center_px: NDArray[np.floating], frame_id: int, activated: bool,
-                 buffer_size: int) -> None:
+                 buffer_size: int, det_box_xyxy: NDArray[np.floating] | None = None) -> None:
         self.track_id = track_id
         self.cls = int(cls)
         self.state = TrackState.Tracked
@@ -56,6 +68,10 @@ class Track:
         self.start_frame = frame_id
         self.tracklet_len = 0
         self.continued = False
+        self.expired = False
+        self.last_stage = STAGE_NEW
+        self.det_box_xyxy = (np.asarray(det_box_xyxy, dtype=np.float64) if det_box_xyxy is not None
+                             else self.box_xyxy)
 
     # ------------------------------------------------------------------ queries
     @property
@@ -66,7 +82,7 @@ class Track:
     @property
     def box_xyxy(self) -> NDArray[np.float64]:
         """Kalman box (4,) x1 y1 x2 y2 image px."""
-        cx, cy, a, h = self.mean[:4]
+        cx, cy, a, h = self.mean[:4].tolist()      # Python floats: the same float64 arithmetic
         w = a * h
         return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
 
@@ -81,7 +97,8 @@ class Track:
     # ----------------------------------------------------------------- updates
     def apply_match(self, mean: NDArray[np.float64], cov: NDArray[np.float64], score: float,
                     emb: NDArray[np.float32], center_px: NDArray[np.floating], frame_id: int,
-                    alpha: float) -> None:
+                    alpha: float, stage: int = STAGE_1,
+                    det_box_xyxy: NDArray[np.floating] | None = None) -> None:
         """Kalman-corrected state + detection: update (Tracked) or re-activate (Lost)."""
         reactivated = self.state != TrackState.Tracked
         self.mean, self.cov = mean, cov
@@ -94,6 +111,9 @@ class Track:
         self.state = TrackState.Tracked
         self.is_activated = True
         self.continued = False
+        self.last_stage = stage
+        self.det_box_xyxy = (np.asarray(det_box_xyxy, dtype=np.float64) if det_box_xyxy is not None
+                             else self.box_xyxy)
 
     def apply_continuation(self, frame_id: int) -> None:
         """MTC: stays Tracked on its Kalman prediction (no measurement update, no new
@@ -102,12 +122,14 @@ class Track:
         self.frame_id = frame_id
         self.last_center_px = self.mean[:2].astype(np.float64).copy()
         self.continued = True
+        self.last_stage = STAGE_MTC
 
     def update_embedding(self, emb: NDArray[np.float32], alpha: float) -> None:
         e = np.asarray(emb, dtype=np.float32)
         self.curr_emb = e
         s = alpha * self.smooth_emb + (1.0 - alpha) * e
-        self.smooth_emb = (s / max(float(np.linalg.norm(s)), 1e-12)).astype(np.float32)
+        norm = math.sqrt(float(s.dot(s))) if s.dtype == np.float64 else float(np.sqrt(s.dot(s)))
+        self.smooth_emb = (s / max(norm, 1e-12)).astype(np.float32)   # = np.linalg.norm(s)
 
     def mark_lost(self) -> None:
         self.state = TrackState.Lost

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from amot_cli.detect.heads.common import class_keep, normalise_columns
+from amot_cli.detect.heads.common import class_keep, unit_columns
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.detect.preprocess import Letterbox
 from amot_cli.detections import Detections, ReidFrame
@@ -42,7 +42,7 @@ def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterb
            class_mask: NDArray[np.bool_] | None = None) -> tuple[Detections, ReidFrame | None]:
     """Model outputs (NCHW, batch 1) -> (detections in image px, ReID frame for AMC).
 
-    image_hw: (H, W) of the original frame, for clipping. class_mask: (C,) bool of hm channels
+    image_hw: (H, W) of the original frame (unused: CenterNet boxes are not clipped). class_mask: (C,) bool of hm channels
     to keep (None = all); classes that map to no VisDrone id (contract 2) are never kept.
     """
     hm = outputs["hm"][0]
@@ -70,17 +70,16 @@ def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterb
     s = meta.stride
     corners = np.stack([x1 * s, y1 * s, x2 * s, y2 * s], 1).reshape(-1, 2, 2)
     boxes = lb.input_to_image(corners).reshape(-1, 4)
-    ih, iw = image_hw
-    np.clip(boxes[:, 0::2], 0, iw, out=boxes[:, 0::2])
-    np.clip(boxes[:, 1::2], 0, ih, out=boxes[:, 1::2])
+    # not clipped to the image: FairMOT's ctdet_post_process does not clip either (the GFL and
+    # YOLO families clip, as their reference post-processing does); degenerate boxes dropped
     valid = (boxes[:, 2] - boxes[:, 0] > 0.5) & (boxes[:, 3] - boxes[:, 1] > 0.5)
     cats = np.asarray(meta.category_ids, np.int32)[channel]
     if "id" not in outputs:
         return Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32),
                           cats[valid], np.zeros((int(valid.sum()), 0), np.float32)), None
-    reid = normalise_columns(np.array(outputs["id"][0].reshape(outputs["id"].shape[1], -1),
-                                      dtype=np.float32))
+    reid = unit_columns(outputs["id"][0].reshape(outputs["id"].shape[1], -1))
     dets = Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32), cats[valid],
                       np.ascontiguousarray(reid[:, cell[valid]].T))
-    frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y)
+    frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y,
+                      normalised=True)
     return dets, frame

@@ -31,6 +31,16 @@ def normalise_columns(reid_dn: NDArray[np.float32]) -> NDArray[np.float32]:
     return reid_dn
 
 
+def unit_columns(reid_dn: NDArray[np.floating]) -> NDArray[np.float32]:
+    """A new (D, N) float32 array with the unit-L2 columns of ``reid_dn`` (left unchanged):
+    the same numbers as ``normalise_columns(np.array(reid_dn, np.float32))`` in one pass
+    over the map instead of a copy and a pass."""
+    x = np.asarray(reid_dn, dtype=np.float32)
+    norms = np.sqrt(np.einsum("dn,dn->n", x, x))
+    np.maximum(norms, 1e-12, out=norms)
+    return np.divide(x, norms, dtype=np.float32)
+
+
 def sigmoid(x: NDArray[np.floating]) -> NDArray[np.float32]:
     """Elementwise logistic function (SciPy's overflow-free ``expit``), float32, same shape."""
     return expit(np.asarray(x, np.float32)).astype(np.float32, copy=False)
@@ -120,11 +130,11 @@ def appearance_frame(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta,
     if "id" not in outputs:
         return None
     d, h, w = outputs["id"].shape[1:]
-    reid = normalise_columns(np.array(outputs["id"][0].reshape(d, -1), dtype=np.float32))
+    reid = unit_columns(outputs["id"][0].reshape(d, -1))
     stride = meta.appearance_stride
     assert stride is not None, "OnnxDetector refuses an id output without a stride"
     return ReidFrame(reid, np.full((2, h * w), 0.5, np.float32), (h, w), int(stride),
-                     lb.ratio, lb.pad_x, lb.pad_y)
+                     lb.ratio, lb.pad_x, lb.pad_y, normalised=True)
 
 
 def embeddings_at(frame: ReidFrame | None, centers_in_px: NDArray[np.floating]) -> NDArray[np.float32]:
