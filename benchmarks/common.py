@@ -308,14 +308,17 @@ def make_detector(args: argparse.Namespace) -> OnnxDetector:
 
 
 def training_jobs() -> list[str]:
-    """Command lines of running ``export.train`` processes (they load the machine)."""
+    """Command lines of running training processes (``amot train``; they load the machine)."""
     found: list[str] = []
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
             cmd = cmdline.read_bytes().replace(b"\0", b" ").decode().strip()
         except OSError:
             continue
-        if "export.train" in cmd and cmd not in found:
+        words = cmd.split()
+        training = "export.train" in cmd or any(w.endswith("amot") and words[i + 1:i + 2] == ["train"]
+                                                for i, w in enumerate(words))
+        if training and cmd not in found:
             found.append(cmd)
     return found
 
