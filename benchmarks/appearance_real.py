@@ -7,8 +7,8 @@ For every annotated object (conf 1) of frame t that is also annotated in frame t
 10 and 30 frames = 1 s and 3 s at 10 fps): take the map's vector at the cell under its box
 centre and
 
-- **self-localisation**: search it over the *whole* map of t + gap (AMC's forward query): is
-  the best cell inside the same object's box?
+- **self-localisation**: search it over the *whole* map of t + gap (AMC's forward query): does
+  the best cell overlap the same object's box?
 - **identity accuracy**: among the objects of t + gap (their centre-cell vectors), is the most
   similar one the same identity?
 
@@ -34,9 +34,10 @@ import torch.nn.functional as F  # noqa: E402
 
 from amot_cli.detect.model_meta import ModelMeta  # noqa: E402
 from amot_cli.sizes import parse_wh  # noqa: E402
-from amot_cli.detect.preprocess import preprocess  # noqa: E402
+from amot_cli.detect.preprocess import Letterbox, preprocess  # noqa: E402
 from amot_cli.io.mot_text import MotTable  # noqa: E402
 from amot_cli.io.sources import open_video  # noqa: E402
+from amot_cli.metrics.reid import ReidAccumulator, boxes_to_cells  # noqa: E402
 from benchmarks import common, real_data  # noqa: E402
 from export.appearance import AppearanceConfig, AppearanceMap  # noqa: E402
 from export.convert_nanodet import build_nanodet, contract_props, read_package  # noqa: E402
@@ -55,47 +56,19 @@ CANDIDATES: dict[str, AppearanceConfig | None] = {
 }
 
 
-def centre_cells(table: MotTable, ratio: float, pad: tuple[float, float], stride: int,
-                 map_hw: tuple[int, int]) -> np.ndarray:
-    """(N,) flat cell index under each box centre (image px -> input px -> cell)."""
-    b = np.asarray(table.boxes_xywh, np.float64)
-    cx = (b[:, 0] + b[:, 2] / 2) * ratio + pad[0]
-    cy = (b[:, 1] + b[:, 3] / 2) * ratio + pad[1]
-    x = np.clip((cx // stride).astype(int), 0, map_hw[1] - 1)
-    y = np.clip((cy // stride).astype(int), 0, map_hw[0] - 1)
-    return y * map_hw[1] + x
-
-
-def measure(maps: dict[int, np.ndarray], gt: MotTable, ratio: float, pad: tuple[float, float],
-            stride: int, map_hw: tuple[int, int]) -> dict[str, Any]:
-    """maps: frame -> (D, H*W) unit columns. Rates per gap."""
-    out = {}
-    gt = gt.select(gt.scores > 0)
-    frames = real_data.annotated_frames(gt)
-    for gap in GAPS:
-        loc = ident = n = 0
-        for f in frames:
-            if f + gap not in maps:
-                continue
-            a, b = gt.select(gt.frames == f), gt.select(gt.frames == f + gap)
-            emb_a = maps[f][:, centre_cells(a, ratio, pad, stride, map_hw)]
-            cells_b = centre_cells(b, ratio, pad, stride, map_hw)
-            emb_b = maps[f + gap][:, cells_b]
-            best_cell = np.argmax(emb_a.T @ maps[f + gap], axis=1)
-            ys, xs = np.divmod(best_cell, map_hw[1])
-            px = ((xs + 0.5) * stride - pad[0]) / ratio
-            py = ((ys + 0.5) * stride - pad[1]) / ratio
-            for i, obj in enumerate(a.ids.tolist()):
-                j = np.flatnonzero(b.ids == obj)
-                if not len(j):
-                    continue
-                x, y, w, h = b.boxes_xywh[j[0]]
-                loc += int(x <= px[i] <= x + w and y <= py[i] <= y + h)
-                ident += int(b.ids[int(np.argmax(emb_a[:, i] @ emb_b))] == obj)
-                n += 1
-        out[str(gap)] = {"self_localisation": round(loc / max(n, 1), 3),
-                         "identity_accuracy": round(ident / max(n, 1), 3), "pairs": n}
-    return out
+def measure(maps: dict[int, np.ndarray], gt: MotTable, lb: Letterbox, stride: int) -> dict[str, Any]:
+    """maps: annotated frame -> (D, h, w) map. :class:`amot_cli.metrics.reid.ReidAccumulator`
+    (the project's one self-localisation / identity measure) fed the annotated frames in order,
+    so its gaps 1 and 3 are 10 and 30 clip frames."""
+    acc = ReidAccumulator(gaps=(1, 3))
+    scored = gt.select(gt.scores > 0)
+    for f in sorted(maps):
+        rows = scored.select(scored.frames == f)
+        acc.add(maps[f], boxes_to_cells(rows.boxes_xywh, lb, stride), rows.ids)
+    res = acc.result()
+    return {str(g): {"self_localisation": round(res[k]["self_localisation"], 3),
+                     "identity_accuracy": round(res[k]["identity_accuracy"], 3),
+                     "pairs": int(res[k]["queries"])} for k, g in ((1, GAPS[0]), (3, GAPS[1]))}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -131,10 +104,8 @@ def main(argv: list[str] | None = None) -> None:
             with torch.no_grad():
                 m = F.normalize(feats[f], dim=1) if cfg is None else AppearanceMap(cfg)(x, feats[f])
                 m = F.normalize(m, dim=1)[0]
-            maps[f] = m.reshape(m.shape[0], -1).numpy()
-        map_hw = (hw[0] // 8, hw[1] // 8)
-        results[name] = {"dim": int(next(iter(maps.values())).shape[0]),
-                         **measure(maps, gt, lb.ratio, (lb.pad_x, lb.pad_y), 8, map_hw)}
+            maps[f] = m.numpy()
+        results[name] = {"dim": int(next(iter(maps.values())).shape[0]), **measure(maps, gt, lb, 8)}
         print(name, results[name], file=sys.stderr)
     rows = [[name, r["dim"], *[r[str(g)][k] for g in GAPS for k in ("self_localisation", "identity_accuracy")]]
             for name, r in results.items()]
