@@ -68,3 +68,40 @@ def test_embeddings_at_clips_to_the_map() -> None:
     pts = np.array([[5.0, 1.0], [100.0, 100.0], [-3.0, 7.9]])   # cells (1,0), clipped (2,1), (0,1)
     np.testing.assert_array_equal(embeddings_at(frame, pts), reid[:, [1, 5, 3]].T)
     assert embeddings_at(None, pts).shape == (3, 0)
+
+
+def test_select_candidates_with_a_class_mask_equals_masking_the_scores() -> None:
+    """The kept-columns argmax gives what the textbook "unkept classes score -1" form gives,
+    ties (first kept class wins) included."""
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        n, c = int(rng.integers(1, 300)), int(rng.integers(1, 12))
+        scores = np.round(rng.random((n, c)), 1).astype(np.float32)       # many ties
+        keep = rng.random(c) < 0.6
+        masked = np.where(keep[None, :], scores, -1.0)
+        ref_cls = masked.argmax(axis=1)
+        ref_best = masked[np.arange(n), ref_cls]
+        ref_idx = np.flatnonzero(ref_best > 0.25)
+        ref_idx = ref_idx[np.argsort(-ref_best[ref_idx], kind="stable")]
+        idx, cls, best = select_candidates(scores, keep, 0.25, 10_000)
+        assert idx.tolist() == ref_idx.tolist()
+        assert cls.tolist() == ref_cls[ref_idx].tolist()
+        np.testing.assert_array_equal(best, ref_best[ref_idx])
+
+
+def test_unit_columns_in_place_only_on_an_owned_float32_array() -> None:
+    from amot_cli.detect.heads.common import normalise_columns, unit_columns
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((7, 30)).astype(np.float32)
+    x[:, 3] = 0.0                                                        # zero column stays zero
+    ref = normalise_columns(x.copy())
+    y = x.copy()
+    out = unit_columns(y, in_place=True)
+    assert out is y
+    np.testing.assert_array_equal(out, ref)
+    z = x.copy()
+    out = unit_columns(z)                                                # default: a new array
+    assert out is not z and np.array_equal(z, x) and np.array_equal(out, ref)
+    x64 = x.astype(np.float64)
+    out = unit_columns(x64, in_place=True)                               # not float32: a copy
+    assert out.dtype == np.float32 and np.array_equal(x64, x.astype(np.float64))

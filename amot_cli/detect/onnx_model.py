@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from amot_cli.detect.heads import family
 from amot_cli.detect.model_meta import DROPPED, VISDRONE_NAME, ModelMeta
-from amot_cli.detect.preprocess import Letterbox, preprocess
+from amot_cli.detect.preprocess import Letterbox, input_lut, preprocess
 from amot_cli.detections import Detections, ReidFrame
 from amot_cli.errors import AmotError
 from amot_cli.sizes import parse_wh
@@ -188,12 +188,15 @@ class OnnxDetector:
         self.min_score, self.top_k = min_score, top_k
         self.class_mask = class_mask_for(self.meta, class_names) if class_names else None
         self._meta_run = ModelMeta(**{**self.meta.__dict__, "input_hw": self.input_hw})
+        self._input_lut = input_lut(self._meta_run)
 
     def preprocess(self, image_bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float32], Letterbox]:
         """(H, W, 3) BGR uint8 frame -> ((1, 3, h, w) input tensor, letterbox mapping)."""
-        return preprocess(check_frame(image_bgr), self._meta_run)
+        return preprocess(check_frame(image_bgr), self._meta_run, self._input_lut)
 
     def run(self, tensor: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
+        """(1, 3, h, w) input tensor -> the graph's outputs by name (fresh arrays: ``decode``
+        normalises the ``id`` map in place)."""
         values = self.session.run(self.output_names, {"images": tensor})
         return dict(zip(self.output_names, values))
 

@@ -49,24 +49,39 @@ def letterbox(image_bgr: NDArray[np.uint8], input_hw: tuple[int, int],
     return boxed, Letterbox(ratio=ratio, pad_x=float(left), pad_y=float(top))
 
 
-def to_input_tensor(boxed_bgr: NDArray[np.uint8], meta: ModelMeta) -> NDArray[np.float32]:
-    """(H, W, 3) letterboxed BGR uint8 -> (1, 3, H, W) float32 as the model expects."""
-    rgb = meta.channel_order == "RGB"
-    if not any(meta.input_mean) and all(s == 1.0 for s in meta.input_std):
-        # one C pass: channel swap, scale, HWC -> NCHW (4x faster than the NumPy path below)
-        return cv2.dnn.blobFromImage(boxed_bgr, scalefactor=float(meta.input_scale), swapRB=rgb)
-    # (pixels * scale - mean) / std == (pixels - mean / scale) * (scale / std): one C pass too
-    # (3.4x faster than the NumPy expression, equal to 2.4e-7 on NanoDet's normalisation)
-    scale = float(meta.input_scale)
-    params = cv2.dnn.Image2BlobParams()
-    params.scalefactor = tuple(scale / float(s) for s in meta.input_std) + (0.0,)
-    params.mean = tuple(float(m) / scale for m in meta.input_mean) + (0.0,)
-    params.swapRB = rgb
-    params.ddepth = cv2.CV_32F
-    return cv2.dnn.blobFromImageWithParams(boxed_bgr, params)
+def input_lut(meta: ModelMeta) -> NDArray[np.float32]:
+    """(3, 256) float32: row c maps a uint8 value of the *input* tensor's channel c (after the
+    optional BGR -> RGB swap) to ``(v - mean_c / scale) * (scale / std_c)``, computed in float32
+    in the order OpenCV's ``blobFromImageWithParams`` uses, so the table reproduces its blob
+    bit for bit (``tests/test_preprocess.py``)."""
+    scale = float(meta.input_scale)       # mean / scale and scale / std in double, then float32
+    mean = (np.asarray(meta.input_mean, np.float64) / scale).astype(np.float32)
+    factor = (scale / np.asarray(meta.input_std, np.float64)).astype(np.float32)
+    v = np.arange(256, dtype=np.float32)
+    return ((v[None, :] - mean[:, None]) * factor[:, None]).astype(np.float32)
 
 
-def preprocess(image_bgr: NDArray[np.uint8], meta: ModelMeta) -> tuple[NDArray[np.float32], Letterbox]:
-    """Frame -> ((1, 3, H, W) input tensor, letterbox mapping) for a contract model."""
+def to_input_tensor(boxed_bgr: NDArray[np.uint8], meta: ModelMeta,
+                    lut_c256: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+    """(H, W, 3) letterboxed BGR uint8 -> (1, 3, H, W) float32 as the model expects.
+
+    One table look-up per pixel and channel (``cv2.LUT`` on each uint8 plane, written straight
+    into its NCHW plane): 2x faster than ``cv2.dnn.blobFromImageWithParams`` and equal to it bit
+    for bit. lut_c256: :func:`input_lut` of ``meta`` (computed here when not given).
+    """
+    lut = input_lut(meta) if lut_c256 is None else lut_c256
+    h, w = boxed_bgr.shape[:2]
+    out = np.empty((1, 3, h, w), np.float32)
+    planes = cv2.split(np.ascontiguousarray(boxed_bgr))
+    order = (2, 1, 0) if meta.channel_order == "RGB" else (0, 1, 2)
+    for c, src in enumerate(order):
+        cv2.LUT(planes[src], lut[c], dst=out[0, c])
+    return out
+
+
+def preprocess(image_bgr: NDArray[np.uint8], meta: ModelMeta,
+               lut_c256: NDArray[np.float32] | None = None) -> tuple[NDArray[np.float32], Letterbox]:
+    """Frame -> ((1, 3, H, W) input tensor, letterbox mapping) for a contract model
+    (lut_c256: :func:`input_lut` of ``meta``, to skip rebuilding it per frame)."""
     boxed, lb = letterbox(image_bgr, meta.input_hw, meta.pad_value)
-    return to_input_tensor(boxed, meta), lb
+    return to_input_tensor(boxed, meta, lut_c256), lb

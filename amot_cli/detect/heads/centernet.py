@@ -77,7 +77,7 @@ def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterb
     if "id" not in outputs:
         return Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32),
                           cats[valid], np.zeros((int(valid.sum()), 0), np.float32)), None
-    reid = unit_columns(outputs["id"][0].reshape(outputs["id"].shape[1], -1))
+    reid = unit_columns(outputs["id"][0].reshape(outputs["id"].shape[1], -1), in_place=True)
     dets = Detections(boxes[valid].astype(np.float32), scores[valid].astype(np.float32), cats[valid],
                       np.ascontiguousarray(reid[:, cell[valid]].T))
     frame = ReidFrame(reid, np.ascontiguousarray(reg), (h, w), s, lb.ratio, lb.pad_x, lb.pad_y,

@@ -31,13 +31,16 @@ def normalise_columns(reid_dn: NDArray[np.float32]) -> NDArray[np.float32]:
     return reid_dn
 
 
-def unit_columns(reid_dn: NDArray[np.floating]) -> NDArray[np.float32]:
-    """A new (D, N) float32 array with the unit-L2 columns of ``reid_dn`` (left unchanged):
-    the same numbers as ``normalise_columns(np.array(reid_dn, np.float32))`` in one pass
-    over the map instead of a copy and a pass."""
+def unit_columns(reid_dn: NDArray[np.floating], in_place: bool = False) -> NDArray[np.float32]:
+    """(D, N) -> (D, N) float32 with unit-L2 columns (zero columns stay zero): the same numbers
+    as ``normalise_columns(np.array(reid_dn, np.float32))``. A new array, or with ``in_place``
+    ``reid_dn`` itself when it is a writeable C-contiguous float32 array (a network output the
+    caller is done with: no 5 MB allocation and its page faults per frame)."""
     x = np.asarray(reid_dn, dtype=np.float32)
     norms = np.sqrt(np.einsum("dn,dn->n", x, x))
     np.maximum(norms, 1e-12, out=norms)
+    if in_place and x is reid_dn and x.flags.writeable and x.flags.c_contiguous:
+        return np.divide(x, norms, out=x)
     return np.divide(x, norms, dtype=np.float32)
 
 
@@ -93,10 +96,17 @@ def select_candidates(scores_nc: NDArray[np.floating], keep: NDArray[np.bool_] |
     scores_nc: (N, C) class scores in [0, 1] (a view is fine); keep: (C,) bool or None.
     Returns (prior index (K,), class index (K,), score (K,) float32), scores descending.
     """
-    if keep is not None:
-        scores_nc = np.where(keep[None, :], scores_nc, -1.0)
-    cls = np.argmax(scores_nc, axis=1)
-    best = np.take_along_axis(scores_nc, cls[:, None], axis=1)[:, 0].astype(np.float32)
+    if keep is None:
+        cls = np.argmax(scores_nc, axis=1)
+        best = np.take_along_axis(scores_nc, cls[:, None], axis=1)[:, 0].astype(np.float32)
+    else:   # argmax over the kept columns only (first kept index on ties, as before)
+        kept = np.flatnonzero(keep)
+        if kept.size == 0:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.float32)
+        sub = scores_nc[:, kept]
+        pos = np.argmax(sub, axis=1)
+        best = np.take_along_axis(sub, pos[:, None], axis=1)[:, 0].astype(np.float32)
+        cls = kept[pos]
     cand = np.flatnonzero(best > min_score)
     if len(cand) > pre_nms_top_k:
         cand = cand[np.argpartition(-best[cand], pre_nms_top_k - 1)[:pre_nms_top_k]]
@@ -126,11 +136,12 @@ def class_aware_nms(boxes_xyxy: NDArray[np.floating], scores: NDArray[np.float32
 def appearance_frame(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta,
                      lb: Letterbox) -> ReidFrame | None:
     """The dense map of an ``id`` output [1, D, h, w] at ``meta.appearance_stride``, each cell
-    L2-normalised, ``reg`` = 0.5 (cell centres); None when the model has no ``id``."""
+    L2-normalised (in place: the output array becomes the map), ``reg`` = 0.5 (cell centres);
+    None when the model has no ``id``."""
     if "id" not in outputs:
         return None
     d, h, w = outputs["id"].shape[1:]
-    reid = unit_columns(outputs["id"][0].reshape(d, -1))
+    reid = unit_columns(outputs["id"][0].reshape(d, -1), in_place=True)
     stride = meta.appearance_stride
     assert stride is not None, "OnnxDetector refuses an id output without a stride"
     return ReidFrame(reid, np.full((2, h * w), 0.5, np.float32), (h, w), int(stride),
