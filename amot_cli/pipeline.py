@@ -9,7 +9,9 @@ that breaks mid-way keeps what was tracked up to the broken frame.
 """
 from __future__ import annotations
 
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +33,30 @@ from amot_cli.tracking.tracker import Tracker
 
 STAGES = ("decode", "preprocess", "network", "decode_heads", "association", "draw", "encode")
 _END = object()
+#: niceness added to the decode and encode threads (and the ffmpeg encoder they start), Linux only
+BACKGROUND_NICENESS = 5
+
+
+def yield_to_network(increment: int = BACKGROUND_NICENESS) -> None:
+    """Lower the calling thread's CPU priority by ``increment`` (Linux: nice values are per
+    thread; threads and processes it starts inherit it); a no-op elsewhere or when refused.
+
+    Why: onnxruntime's intra-op pool uses about 1.5 of 2 cores and stalls whenever one of its
+    threads waits for a core; frame decoding, letterboxing and video encoding are not on the
+    critical path (the reader runs frames ahead), so they should mostly take the cycles the
+    network leaves (``benchmarks/speed.py`` measures the effect). 5, not more: another busy
+    process at normal priority must not starve the decoder (at nice 5 it still gets about a
+    quarter of a contended core, more than the ~15 % it needs at 25 FPS). The main thread
+    (head decoding + association) stays at normal priority: it is on the critical path, and an
+    unprivileged process could not raise its priority back afterwards.
+    """
+    if not sys.platform.startswith("linux") or increment <= 0:
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+    except OSError:
+        pass
 
 
 @dataclass
@@ -92,6 +118,7 @@ class _Reader(threading.Thread):
         return _put_until_stopped(self.out, item, self.stop)
 
     def run(self) -> None:
+        yield_to_network()   # before frames() opens the decoder: its threads inherit the priority
         frames = self.source.frames(max_frames=self.opts.max_frames, stride=self.opts.frame_stride)
         try:
             while not self.stop.is_set():
@@ -164,7 +191,24 @@ class _Writer(threading.Thread):
         self.error: BaseException | None = None
         self.draw_s = self.encode_s = 0.0
 
+    def start_encoder(self, width: int, height: int) -> None:
+        """Start ffmpeg from a short-lived thread of lowered priority (the encoder process
+        inherits it); the caller waits, so the fork never overlaps its own NumPy/BLAS work."""
+        def spawn() -> None:
+            yield_to_network()
+            try:
+                self.video.open(width, height)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                failed.append(exc)
+        failed: list[BaseException] = []
+        t = threading.Thread(target=spawn, name="start-ffmpeg", daemon=True)
+        t.start()
+        t.join()
+        if failed:
+            raise failed[0]
+
     def run(self) -> None:
+        yield_to_network()
         while True:
             item = self.inbox.get()
             if item is _END:
@@ -246,7 +290,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
             number, image, (tensor, lb), decode_s, preprocess_s, outputs, network_s = item
             if writer is not None and res.frames == 0:
                 writer.video.fps = source.fps / opts.frame_stride  # a stream knows it once opened
-                writer.video.open(image.shape[1], image.shape[0])  # fork ffmpeg outside BLAS calls
+                writer.start_encoder(image.shape[1], image.shape[0])  # fork outside BLAS calls
             t2 = time.perf_counter()
             dets, reid = detector.decode(outputs, lb, image.shape[:2])
             t3 = time.perf_counter()
