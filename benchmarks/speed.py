@@ -128,8 +128,8 @@ def peer_times(results_dir: Path) -> list[list[str]]:
 
 def render(payload: dict[str, Any]) -> str:
     lines = common.header_lines("Speed: end to end and per stage", payload)
-    lines += [f"Video: `{payload['video']}` (1280x720, {payload['rows'][0]['frames']} frames, synthetic "
-              f"`uav`); tracker `preset(\"amot\")`; median of {payload['rows'][0]['repeats']} runs; "
+    lines += [f"Video: `{payload['video']}` ({payload.get('video_desc', '1280x720, synthetic `uav`')}, "
+              f"{payload['rows'][0]['frames']} frames); tracker `preset(\"amot\")`; median of {payload['rows'][0]['repeats']} runs; "
               f"onnxruntime threads {payload['threads'] or 'default'}, BLAS threads "
               f"{payload['machine']['blas_threads_env']['OPENBLAS_NUM_THREADS'] or 'default'}.", ""]
     headers = ["model", "input (WxH)", "video out", "FPS", "network alone FPS", "ratio",
@@ -188,6 +188,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     common.ensure_blas_threads(args.blas_threads)
     video = Path(args.video) if args.video else make_video(Path(args.data_dir), args.frames)
+    size = open_video(video).size
+    video_desc = ((f"{size[0]}x{size[1]}, " if size else "") + ("given with --video" if args.video
+                                                                 else "synthetic `uav`, seed 4000"))
     sizes = [parse_input_size(s) for s in args.sizes]
     load_start = os.getloadavg()
     rows = []
@@ -202,7 +205,7 @@ def main(argv: list[str] | None = None) -> None:
     det = OnnxDetector(Path(args.models[-1]))
     payload = {"benchmark": NAME, "command": common.command_line(), "machine": common.machine_info(),
                "load_avg_start": load_start, "load_avg_end": os.getloadavg(),
-               "model": common.model_info(det), "video": str(video), "threads": args.threads,
+               "model": common.model_info(det), "video": str(video), "video_desc": video_desc, "threads": args.threads,
                "default_hw": list(det.meta.input_hw), "results_dir": str(args.out), "rows": rows}
     common.write_results(args.out, NAME, payload, render(payload))
 

@@ -197,17 +197,33 @@ def test_random_maps_fall_back_and_the_engine_stops_summarising():
     rng = np.random.default_rng(7)
     q = rng.standard_normal((20, 128)).astype(np.float32)
     engine = resp.ResponseEngine()
+    summarised = []
     for k in range(resp.FAIL_STREAK + 2):
         emap = rng.standard_normal((128, 3000)).astype(np.float32)
         frame = ReidFrame(emap, np.zeros((2, 3000), np.float32), (30, 100))
         peaks = engine.peaks(q, frame)
         np.testing.assert_array_equal(peaks.cells, _reference(q, frame.reid_map_dhw))
-        assert (resp.SUMMARY_KEY in frame.derived) == (k < resp.FAIL_STREAK)
+        summarised.append(resp.SUMMARY_KEY in frame.derived)
+    # the first map is tried; then the failure streak (or the path timings) stop the summaries
+    assert summarised[0] and not any(summarised[resp.FAIL_STREAK:])
     # a fresh engine (another tracker) starts summarising again: no state is shared
     frame = ReidFrame(rng.standard_normal((128, 3000)).astype(np.float32),
                       np.zeros((2, 3000), np.float32), (30, 100))
     resp.ResponseEngine().peaks(q, frame)
     assert resp.SUMMARY_KEY in frame.derived
+
+
+def test_auto_takes_the_cheaper_path_and_retimes_the_other():
+    engine = resp.ResponseEngine()
+    assert engine._timed_choice() == "pruned"            # untimed paths first
+    engine._record("pruned", 2.0)
+    assert engine._timed_choice() == "dense"
+    engine._record("dense", 1.0)
+    engine.new_maps = 0
+    picks = [engine._timed_choice() for _ in range(2 * resp.RETIME_MAPS)]
+    assert [i + 1 for i, p in enumerate(picks) if p == "pruned"] == [resp.RETIME_MAPS, 2 * resp.RETIME_MAPS]
+    engine._record("dense", 6.0)                         # running mean: 0.8 * 1 + 0.2 * 6 = 2.0
+    assert engine.cost_s["dense"] == pytest.approx(2.0)
 
 
 def test_no_state_keyed_on_array_identity():

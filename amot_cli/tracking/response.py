@@ -38,6 +38,7 @@ No module-level state: a summary belongs to its map (``ReidFrame.derived``), the
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +57,10 @@ TIE_TOL = 2e-5             # relative: float32 values this close are re-scored (
 # pruned too little, "auto" skips summarising the next SKIP_MAPS maps, then tries again
 FAIL_STREAK, SKIP_MAPS = 3, 30
 BASIS_REFRESH = 10         # ResponseEngine re-estimates the basis every this many maps
+# speed-only: "auto" keeps a running cost per query of each path and takes the cheaper one on
+# a new map, re-timing the other once every RETIME_MAPS maps (the bound pays on low-rank maps
+# such as a JDE network's, not on e.g. a colour + features appearance map of 263 channels)
+RETIME_MAPS, COST_DECAY = 16, 0.8
 METHODS = ("auto", "dense", "pruned")
 
 
@@ -252,7 +257,9 @@ class ResponseEngine:
     on which the bound pruned too little, the next ``SKIP_MAPS`` maps go dense without a
     summary. "dense" / "pruned" force a path. Every choice gives the same peaks. A new map's
     summary reuses the basis of the last one (re-estimated every ``BASIS_REFRESH`` maps and
-    after a map the bound could not prune): maps of one sequence change slowly.
+    after a map the bound could not prune): maps of one sequence change slowly. "auto" also
+    times both paths (seconds per query, summaries included, a running mean) and on a new map
+    takes the cheaper, trying the other once every ``RETIME_MAPS`` maps.
     """
 
     def __init__(self, method: str = "auto") -> None:
@@ -263,6 +270,23 @@ class ResponseEngine:
         self.skip = 0
         self.basis: NDArray[np.float32] | None = None
         self.basis_uses = 0
+        self.cost_s: dict[str, float] = {}   # path -> running seconds per query
+        self.new_maps = 0
+
+    def _timed_choice(self) -> str:
+        """The path "auto" takes on a new map: an untimed one first, then the cheaper, and the
+        dearer one every ``RETIME_MAPS`` maps."""
+        self.new_maps += 1
+        for path in ("pruned", "dense"):
+            if path not in self.cost_s:
+                return path
+        cheap, dear = sorted(self.cost_s, key=self.cost_s.__getitem__)
+        return dear if self.new_maps % RETIME_MAPS == 0 else cheap
+
+    def _record(self, path: str, seconds_per_query: float) -> None:
+        old = self.cost_s.get(path)
+        self.cost_s[path] = seconds_per_query if old is None else (
+            COST_DECAY * old + (1.0 - COST_DECAY) * seconds_per_query)
 
     def peaks(self, queries_md: NDArray[np.floating], reid: ReidFrame,
               hint_px: NDArray[np.floating] | None = None) -> Peaks:
@@ -275,11 +299,14 @@ class ResponseEngine:
         x = reid.reid_map_dhw
         q = _check(queries_md, x, self.method)
         m = q.shape[0]
+        t0 = time.perf_counter()
         summary = reid.derived.get(SUMMARY_KEY)
         method = self.method
         if method == "auto" and summary is None:
             if m < MIN_QUERIES_TO_SUMMARIZE or self.skip > 0:
                 self.skip = max(0, self.skip - (m >= MIN_QUERIES_TO_SUMMARIZE))
+                method = "dense"
+            elif self._timed_choice() == "dense":
                 method = "dense"
         if method != "dense" and summary is None:
             reuse = self.basis if self.basis_uses < BASIS_REFRESH else None
@@ -288,6 +315,8 @@ class ResponseEngine:
                                                              else 1)
         hints = None if hint_px is None else reid.image_to_cells(hint_px)
         cells, sim, pruned = _argmax(q, x, method, summary, hints)
+        if self.method == "auto" and m >= MIN_QUERIES_TO_SUMMARIZE:
+            self._record("dense" if pruned is None else "pruned", (time.perf_counter() - t0) / m)
         if pruned is True:
             self.streak = 0
         elif pruned is False:
