@@ -69,6 +69,7 @@ class TrackOptions:
     max_frames: int | None = None
     tail_len: int = 20
     crf: int = 23
+    x264_preset: str = "veryfast"   # libx264 speed/size trade-off of the annotated video
     jsonl: str | None = None    # append one JSON object per tracked frame here ("-": stdout)
 
 
@@ -185,7 +186,7 @@ class _Writer(threading.Thread):
 
     def __init__(self, path: Path, fps: float, opts: TrackOptions) -> None:
         super().__init__(daemon=True, name=f"encode-{path.stem}")
-        self.video = H264Writer(path, fps, crf=opts.crf)
+        self.video = H264Writer(path, fps, crf=opts.crf, preset=opts.x264_preset)
         self.annotator = Annotator(opts.tail_len)
         self.inbox: queue.Queue = queue.Queue(maxsize=6)
         self.error: BaseException | None = None

@@ -59,6 +59,19 @@ def test_track_sequence_outputs(data: Path, model: Path, tmp_path: Path, capsys)
     assert not list(out.glob(".*"))  # no temporary files left
 
 
+def test_x264_preset_reaches_the_encoder(data: Path, model: Path, tmp_path: Path) -> None:
+    """x264 writes its settings into the stream (an SEI string): veryfast (default) uses
+    CABAC, ultrafast does not; same tracks either way."""
+    src = data / "seqs" / "synth-uav-s4-00.mp4"
+    for preset, cabac in ((None, b"cabac=1"), ("ultrafast", b"cabac=0")):
+        out = tmp_path / (preset or "default")
+        extra = ["--x264-preset", preset] if preset else []
+        assert run_amot(["track", src, "--model", model, "-o", out, "--quiet", *extra]) == 0
+        assert cabac in (out / "synth-uav-s4-00.mp4").read_bytes()
+    assert (tmp_path / "default" / "synth-uav-s4-00.txt").read_bytes() == \
+        (tmp_path / "ultrafast" / "synth-uav-s4-00.txt").read_bytes()
+
+
 def test_frame_stride_max_frames_visdrone_no_video(data: Path, model: Path, tmp_path: Path) -> None:
     out = tmp_path / "o"
     args = ["track", data / "seqs" / "synth-uav-s4-01.mp4", "--model", model, "-o", out, "--quiet",

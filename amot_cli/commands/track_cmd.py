@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from amot_cli.errors import AmotError
+from amot_cli.io.video_writer import X264_PRESETS
 
 
 class Interrupted(AmotError):
@@ -140,6 +141,9 @@ def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
               help="Result text format of <seq>.txt.")
 @click.option("--save-video/--no-save-video", default=True, show_default=True,
               help="Write the annotated H.264 <seq>.mp4.")
+@click.option("--x264-preset", type=click.Choice(X264_PRESETS), default="veryfast", show_default=True,
+              help="Encoder speed of the annotated video: on 2 cores veryfast costs about 15 ms "
+                   "of CPU per 1280x720 frame, ultrafast half that for files ~2.5x larger.")
 @click.option("--eval", "do_eval", is_flag=True,
               help="Evaluate the written results against ground truth when present (metrics "
                    "also in summary.json).")
@@ -159,7 +163,7 @@ def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
 @click.option("--reconnect", type=click.IntRange(0), default=0, show_default=True,
               help="Live sources: reopen a dropped stream up to N times, with back-off.")
 def track(sources, out_dir, model, conf, input_size, classes, tracker_config, preset, no_amc, no_mtc,
-          frame_stride, max_frames, providers, threads, workers, fmt, save_video, do_eval, mins, maxs,
+          frame_stride, max_frames, providers, threads, workers, fmt, save_video, x264_preset, do_eval, mins, maxs,
           overwrite, resume, quiet, ray_address, jsonl, reconnect) -> None:
     """Track objects in SOURCES: video files, image folders, MOTChallenge or VisDrone sequences,
     folders / glob patterns of any of these (batch), live streams (rtsp://, http(s)://, udp://,
@@ -216,7 +220,7 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
     ensure_writable(out)
     if jsonl and jsonl != "-":
         open_jsonl(jsonl, truncate=True).close()  # the file starts empty; sequences append to it
-    opts = TrackOptions(save_video=save_video, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames,
+    opts = TrackOptions(save_video=save_video, x264_preset=x264_preset, fmt=fmt, frame_stride=frame_stride, max_frames=max_frames,
                         jsonl=jsonl)
     attempted = len(found) + len(failures)
     not_opened = f" ({len(failures)} could not be opened)" if failures else ""

@@ -15,6 +15,9 @@ from numpy.typing import NDArray
 
 from amot_cli.errors import AmotError
 
+#: libx264 presets offered by ``amot track --x264-preset`` (fastest first)
+X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium")
+
 
 class H264Writer:
     """Write (H, W, 3) BGR uint8 frames of one size to ``path`` at ``fps``."""
