@@ -79,9 +79,8 @@ def summarize(reid_map_dhw: NDArray[np.float32], map_hw: tuple[int, int] | None 
     p = basis.shape[1]
     # x^T @ B: the map is the (HW x D) operand, B the thin one -- 2x faster than B^T @ x, whose
     # (p x HW) output starves the BLAS kernel (measured: 3.1 vs 6.4 ms at 128 x 41344, 1 thread)
-    coords = np.matmul(x.T, basis)                        # (HW, p)
     rows = np.empty((hw, p + 1), np.float32)
-    rows[:, :p] = coords
+    coords = np.matmul(x.T, basis, out=rows[:, :p])       # (HW, p), written in place
     e2 = np.einsum("hp,hp->h", coords, coords)
     # ||a_k|| > 1 proves a column longer than 1 (contract broken): never prune on this map.
     unit = bool(e2.max(initial=0.0) <= 1.0 + NORM_TOL)
