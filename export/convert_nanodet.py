@@ -22,9 +22,11 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
+from amot_cli.detect.model_meta import VISDRONE_CATEGORY
 from amot_cli.sizes import parse_wh
 from export.appearance import AppearanceConfig, AppearanceMap
 from export.tfjs_graph import TfjsError, TfjsGraph, TfjsModule, load_tfjs
@@ -62,6 +64,10 @@ class HeadLevel:
     feature: str
     split: tuple[int, int]  # (classes, 4 * (reg_max + 1))
     feature_to_nchw: tuple[int, ...] = (0, 1, 2, 3)  # permutation that makes ``feature`` NCHW
+    conv: str = ""          # filter constant of the last head convolution (its output is the head)
+    bias: str = ""          # that convolution's bias constant ("" when it has none)
+    split_sizes: str = ""   # the SplitV's size constant
+    nodes: tuple[str, ...] = ()  # the head branch: nodes walked from the head to ``feature``
 
 
 def find_levels(graph: TfjsGraph) -> list[HeadLevel]:
@@ -78,16 +84,50 @@ def find_levels(graph: TfjsGraph) -> list[HeadLevel]:
         if len(sizes) != 2 or axis != 1:
             raise TfjsError(f"{node.name}: expected an NCHW split into scores and box logits")
         name, to_nchw = node.inputs[0], (0, 1, 2, 3)
+        conv, bias, walked = "", "", []
         while graph.nodes[name].op in _PASS or _is_bias_add(graph, name):
             current = graph.nodes[name]
+            walked.append(name)
             if current.op == "Transpose":  # out = in.permute(p): nchw = in.permute(p[q])
                 perm = [int(v) for v in graph.weights[current.inputs[1]]]
                 to_nchw = tuple(perm[q] for q in to_nchw)
+            elif _is_bias_add(graph, name) and not conv and not bias:
+                bias = current.inputs[1]
+            elif current.op in ("Conv2D", "DepthwiseConv2dNative") and not conv:
+                conv = current.inputs[1]
             name = current.inputs[0]
-        levels.append(HeadLevel(node.inputs[0], name, (sizes[0], sizes[1]), to_nchw))
+        levels.append(HeadLevel(node.inputs[0], name, (sizes[0], sizes[1]), to_nchw, conv, bias,
+                                node.inputs[1], tuple(walked)))
     if not levels:
         raise TfjsError("no GFL head (SplitV into scores and box logits) found in the graph")
     return levels
+
+
+def with_classes(graph: TfjsGraph, rows: list[int | None], seed: int = 0) -> TfjsGraph:
+    """A copy of ``graph`` whose GFL head scores ``len(rows)`` classes: score channel k of every
+    level's last head convolution is the source channel ``rows[k]`` (filter column and bias),
+    or a fresh one (weights N(0, 0.01), bias giving sigmoid 0.01) where ``rows[k]`` is None; the
+    box bins are kept as they are (shared by all classes)."""
+    levels = find_levels(graph)
+    weights = dict(graph.weights)
+    gen = np.random.default_rng(seed)
+    fresh_bias = -float(np.log((1 - 0.01) / 0.01))
+    for lv in levels:
+        if not lv.conv or not lv.bias:
+            raise TfjsError(f"{lv.head}: the head's last convolution has no bias to remap")
+        c = lv.split[0]
+        if any(r is not None and not 0 <= r < c for r in rows):
+            raise TfjsError(f"class rows {rows} outside the head's {c} classes")
+        filt, bias = graph.weights[lv.conv], graph.weights[lv.bias]
+        new_f = gen.normal(0.0, 0.01, filt.shape[:-1] + (len(rows) + lv.split[1],)).astype(np.float32)
+        new_b = np.full(len(rows) + lv.split[1], fresh_bias, np.float32)
+        for k, r in enumerate(rows):
+            if r is not None:
+                new_f[..., k], new_b[k] = filt[..., r], bias[r]
+        new_f[..., len(rows):], new_b[len(rows):] = filt[..., c:], bias[c:]
+        weights[lv.conv], weights[lv.bias] = new_f, new_b
+        weights[lv.split_sizes] = np.array([len(rows), lv.split[1]], graph.weights[lv.split_sizes].dtype)
+    return TfjsGraph(graph.nodes, weights, graph.inputs, graph.outputs, graph.input_shape)
 
 
 def _is_bias_add(graph: TfjsGraph, name: str) -> bool:
@@ -96,26 +136,35 @@ def _is_bias_add(graph: TfjsGraph, name: str) -> bool:
 
 
 class NanoDetJDE(nn.Module):
-    """images [1, 3, H, W] (BGR, NanoDet-normalised; H, W multiples of 32) ->
-    (cls [1, N, C] in [0, 1], reg [1, N, 4 * (R + 1)] logits, id [1, D, H/8, W/8])."""
+    """images [B, 3, H, W] (BGR, NanoDet-normalised; H, W multiples of 32) ->
+    (cls [B, N, C] in [0, 1], reg [B, N, 4 * (R + 1)] logits, id [B, D, H/8, W/8]).
 
-    def __init__(self, graph: TfjsGraph, appearance: AppearanceConfig = AppearanceConfig()) -> None:
+    Every float weight of the graph is a trainable parameter (:class:`TfjsModule`); the id map
+    has none. ``class_names``: the names of the C score channels (default: COCO's, in order).
+    """
+
+    def __init__(self, graph: TfjsGraph, appearance: AppearanceConfig = AppearanceConfig(),
+                 class_names: tuple[str, ...] | None = None) -> None:
         super().__init__()
         self.levels = find_levels(graph)
         self.num_classes = self.levels[0].split[0]
         self.reg_channels = self.levels[0].split[1]
+        self.class_names = tuple(class_names or COCO_CLASSES[:self.num_classes])
+        if len(self.class_names) != self.num_classes:
+            raise TfjsError(f"{len(self.class_names)} class names for {self.num_classes} score channels")
         self.body = TfjsModule(graph, [lv.head for lv in self.levels] + [self.levels[0].feature])
         self.appearance = AppearanceMap(appearance)
 
-    def forward(self, images: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def head_outputs(self, images: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(class logits [B, N, C], reg [B, N, 4(R+1)], stride-8 neck feature [B, F, H/8, W/8])."""
         *heads, feature = self.body(images)
         feature = feature.permute(*self.levels[0].feature_to_nchw)
-        cls, reg = [], []
-        for out in heads:
-            flat = out.flatten(2).transpose(1, 2)  # [1, h*w, C + 4(R+1)], row-major cells
-            cls.append(torch.sigmoid(flat[..., :self.num_classes]))
-            reg.append(flat[..., self.num_classes:])
-        return torch.cat(cls, 1), torch.cat(reg, 1), self.appearance(images, feature)
+        flat = torch.cat([out.flatten(2).transpose(1, 2) for out in heads], 1)  # row-major cells
+        return flat[..., :self.num_classes], flat[..., self.num_classes:], feature
+
+    def forward(self, images: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        logits, reg, feature = self.head_outputs(images)
+        return torch.sigmoid(logits), reg, self.appearance(images, feature)
 
     def strides(self, input_hw: tuple[int, int] = (416, 416)) -> list[int]:
         """Stride of each level, from one forward at ``input_hw``."""
@@ -147,7 +196,9 @@ def build_nanodet(model_json: str | Path,
 def contract_props(model: NanoDetJDE, input_hw: tuple[int, int], source: str) -> dict[str, str]:
     """The contract-2 ``gfl`` metadata of ``model`` (SPEC "Contract 2"; keys in the README)."""
     reg_max = model.reg_channels // 4 - 1
-    classes = list(COCO_CLASSES[:model.num_classes])
+    classes = list(model.class_names)
+    class_map = {k: COCO_TO_VISDRONE.get(k, VISDRONE_CATEGORY.get(k)) for k in classes
+                 if k in COCO_TO_VISDRONE or k in VISDRONE_CATEGORY}
     cfg = model.appearance.config
     with torch.no_grad():
         reid_dim = int(model(torch.zeros(1, 3, 64, 64))[2].shape[1])
@@ -156,7 +207,7 @@ def contract_props(model: NanoDetJDE, input_hw: tuple[int, int], source: str) ->
         "amot.head": "gfl",
         "amot.input_size": f"{input_hw[0]}x{input_hw[1]}",
         "amot.classes": json.dumps(classes),
-        "amot.class_map": json.dumps({k: v for k, v in COCO_TO_VISDRONE.items() if k in classes}),
+        "amot.class_map": json.dumps(class_map),
         "amot.channel_order": "BGR",
         "amot.input_scale": "1.0",
         "amot.input_mean": json.dumps(list(NANODET_MEAN_BGR)),
@@ -179,16 +230,29 @@ def convert(package: str | Path, out_path: str | Path, input_hw: tuple[int, int]
             appearance: AppearanceConfig = AppearanceConfig(), verify: bool = True) -> dict:
     """Export NanoDet + appearance map from ``package`` (npm tarball or ``nanodet.json``) to
     ``out_path``. Returns a report: output shapes, max |onnxruntime - torch|, op counts."""
-    from export.onnx_export import trace_to_onnx, verify_onnx
-
     with tempfile.TemporaryDirectory(prefix="amot-nanodet-") as tmp:
         model = build_nanodet(read_package(package, tmp), appearance)
     source = (f"NanoDet-g COCO (RangiLyu/nanodet, Apache-2.0), TF.js weights from npm {PACKAGE} "
-              f"models/nanodet.* (MIT packaging); converted by export/convert_nanodet.py; id = "
-              f"training-free appearance map (stride {appearance.stride}, colour window "
-              f"{appearance.window_hw[0]}x{appearance.window_hw[1]}, smooth {appearance.smooth}, "
-              f"colour weight {appearance.colour_weight}, "
-              f"{'with' if appearance.use_features else 'without'} neck features)")
+              f"models/nanodet.* (MIT packaging); converted by export/convert_nanodet.py; "
+              + appearance_note(appearance))
+    return export_nanodet(model, out_path, input_hw, source, verify)
+
+
+def appearance_note(appearance: AppearanceConfig) -> str:
+    """How the ``id`` map was made, for ``amot.source``."""
+    return (f"id = training-free appearance map (stride {appearance.stride}, colour window "
+            f"{appearance.window_hw[0]}x{appearance.window_hw[1]}, smooth {appearance.smooth}, "
+            f"colour weight {appearance.colour_weight}, "
+            f"{'with' if appearance.use_features else 'without'} neck features)")
+
+
+def export_nanodet(model: NanoDetJDE, out_path: str | Path, input_hw: tuple[int, int], source: str,
+                   verify: bool = True) -> dict:
+    """Trace ``model`` (eval mode) to ``out_path`` with the contract-2 ``gfl`` metadata. Returns a
+    report: output shapes, max |onnxruntime - torch|, op counts, seconds, props."""
+    from export.onnx_export import trace_to_onnx, verify_onnx
+
+    model.eval()
     props = contract_props(model, input_hw, source)
     x = torch.rand(1, 3, *input_hw, generator=torch.Generator().manual_seed(0)) * 4 - 2
     names = ("cls", "reg", "id")

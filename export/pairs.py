@@ -5,8 +5,9 @@ independently (so position is no shortcut for the ReID), and both get the same h
 Targets per frame follow FairMOT (CenterNet heatmap per class, box size and sub-cell offset at
 each object centre) plus what the cross-frame ReID losses need: an identity key per object that
 is the same in both frames of a pair and unique across sequences and sources, the object's box
-in feature cells, the ignored cells, and which classes the frame's source annotates at all.
-Frames 2i and 2i+1 of a batch are a pair.
+in feature cells and its class channel (what a GFL head's loss assigns from,
+:mod:`export.gfl_loss`), the ignored cells, and which classes the frame's source annotates at
+all. Frames 2i and 2i+1 of a batch are a pair.
 """
 from __future__ import annotations
 
@@ -30,7 +31,8 @@ class SamplerConfig:
     """input_hw: letterbox size (H, W) px; crop_hw: training crop px; scale_range: random rescale
     of the letterboxed frame; max_gap: frames between the two of a pair (1..max_gap);
     min_visibility: objects below it are no positives; min_inside: share of a box that must
-    stay inside the crop; num_ids: classes of FairMOT's identity classifier (labels wrap)."""
+    stay inside the crop; num_ids: classes of FairMOT's identity classifier (labels wrap);
+    pad_value: letterbox / crop padding in pixel units (the model's ``amot.pad_value``)."""
 
     input_hw: tuple[int, int] = (384, 672)
     crop_hw: tuple[int, int] = (256, 448)
@@ -41,6 +43,7 @@ class SamplerConfig:
     min_inside: float = 0.5
     stride: int = 4
     num_ids: int = 20000
+    pad_value: float = 127.5
 
 
 class PairSampler:
@@ -93,7 +96,7 @@ class PairSampler:
 
     def frame(self, f: LabelledFrame, flip: bool) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
         cfg, rng = self.cfg, self.rng
-        boxed, lb = letterbox(f.image_bgr, cfg.input_hw)
+        boxed, lb = letterbox(f.image_bgr, cfg.input_hw, cfg.pad_value)
         lo, hi = cfg.scale_range
         scale = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
         img = cv2.resize(boxed, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
@@ -101,7 +104,7 @@ class PairSampler:
         ih, iw = img.shape[:2]
         if ih < ch or iw < cw:
             img = cv2.copyMakeBorder(img, 0, max(0, ch - ih), 0, max(0, cw - iw), cv2.BORDER_CONSTANT,
-                                     value=(127.5, 127.5, 127.5))
+                                     value=(cfg.pad_value,) * 3)
             ih, iw = img.shape[:2]
         oy, ox = int(rng.integers(0, ih - ch + 1)), int(rng.integers(0, iw - cw + 1))
         img = img[oy:oy + ch, ox:ox + cw]
@@ -131,6 +134,7 @@ class PairSampler:
         ind, mask = np.zeros(k_max, np.int64), np.zeros(k_max, np.float32)
         wh, reg = np.zeros((k_max, 2), np.float32), np.zeros((k_max, 2), np.float32)
         keys, lab = np.full(k_max, -1, np.int64), np.full(k_max, -1, np.int64)
+        cls = np.full(k_max, -1, np.int64)
         box_cells = np.zeros((k_max, 4), np.float32)
         n = 0
         for (x, y, w, h), cat, oid, vis in zip(boxes_xywh, f.classes, f.ids, f.visibility):
@@ -148,10 +152,10 @@ class PairSampler:
             draw_gaussian(hm[channel], ix, iy, max(0, int(gaussian_radius(math.ceil(bh), math.ceil(bw)))))
             ind[n], mask[n] = iy * ow + ix, 1.0
             wh[n], reg[n] = (bw, bh), (cx - ix, cy - iy)
-            keys[n] = self.identity_key(f.sequence_key, int(oid))
+            keys[n], cls[n] = self.identity_key(f.sequence_key, int(oid)), channel
             lab[n] = keys[n] % cfg.num_ids
             box_cells[n] = (x1 / s, y1 / s, x2 / s, y2 / s)
             n += 1
         hm_valid = np.array([VISDRONE_CATEGORY.get(c, 11) in f.categories for c in self.classes], np.float32)
         return {"hm": hm, "hm_valid": hm_valid, "ignore": ign, "ind": ind, "mask": mask, "wh": wh,
-                "reg": reg, "ids": lab, "keys": keys, "box_cells": box_cells}
+                "reg": reg, "ids": lab, "keys": keys, "box_cells": box_cells, "cls": cls}

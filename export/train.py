@@ -1,8 +1,10 @@
-"""Train a JDE model (FairMOT heads) on pairs of frames: the loop behind ``amot train``.
+"""Train a detector + appearance model on pairs of frames: the loop behind ``amot train``.
 
 Data: the synthetic stream and/or annotated sequences on disk (:mod:`export.datasets`), drawn
-as pairs by the one sampler (:mod:`export.pairs`), scored by :class:`export.losses.PairLoss`
-(detection + whole-map ReID + InfoNCE [+ identity classifier]). Checkpoints ``last.pt`` (every
+as pairs by the one sampler (:mod:`export.pairs`). The architecture is a parameter
+(:mod:`export.arch`): the small JDE nets scored by :class:`export.losses.PairLoss` (detection +
+whole-map ReID + InfoNCE [+ identity classifier]), or the COCO NanoDet fine-tuned with GFL
+losses (:mod:`export.train_nanodet`). Checkpoints ``last.pt`` (every
 ``ckpt_every`` steps and at the end) and ``best.pt`` (best validation score) hold the model,
 the loss module, the optimiser, the step and the config, so ``resume`` continues a run;
 ``train.log`` gets one JSON line per log interval and per validation. At the end the best (or
@@ -24,12 +26,10 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from amot_cli.detect.model_meta import VISDRONE_CATEGORY
 from amot_cli.errors import AmotError
+from export.arch import get_arch, initialise, transfer_hm  # noqa: F401 - the JDE init, re-exported
 from export.datasets import DataSource, SynthSource, open_data_dir
-from export.jde_small import ARCHS, DEFAULT_CLASSES, build, count_parameters, freeze_batchnorm, load_folded_onnx
-from export.losses import PairLoss
+from export.jde_small import DEFAULT_CLASSES, count_parameters, freeze_batchnorm
 from export.pairs import PairSampler, SamplerConfig
-
-BACKBONE = ("stem", "s4", "s8", "s16", "s32")
 
 
 @dataclass
@@ -42,8 +42,9 @@ class TrainConfig:
     synth_presets: dict[str, float] = field(default_factory=lambda: {"uav": 0.6, "hard": 0.25, "easy": 0.15})
     synth_vehicle_shares: tuple[float, float, float, float] | None = None
     mot_classes: str = "visdrone"
-    init: str = "synth"                     # synth | none | PATH.pt | PATH.onnx
-    arch: str = "jde-small"
+    init: str = "synth"                     # synth | coco | none | PATH.pt | PATH.onnx
+    arch: str = "jde-small"                 # jde-small | jde-medium | nanodet (export.arch)
+    weights: Path | None = None             # nanodet: the TF.js weights package (npm tarball)
     classes: tuple[str, ...] = DEFAULT_CLASSES
     input_hw: tuple[int, int] = (384, 672)
     crop_hw: tuple[int, int] = (256, 448)
@@ -111,62 +112,10 @@ class _Batches(IterableDataset):
         seed = self.seed * 1000 + (info.id if info else 0)
         sources, weights = build_sources(self.cfg, seed)
         scfg = SamplerConfig(input_hw=self.cfg.input_hw, crop_hw=self.cfg.crop_hw, max_gap=self.cfg.max_gap,
-                             num_ids=self.cfg.num_ids)
+                             num_ids=self.cfg.num_ids, pad_value=get_arch(self.cfg.arch).pad_value)
         sampler = PairSampler(sources, self.cfg.classes, scfg, weights, seed)
         while True:
             yield {k: torch.from_numpy(v) for k, v in sampler.batch(self.cfg.batch).items()}
-
-
-def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_classes: list[str],
-                dst_classes: tuple[str, ...]) -> list[str]:
-    """Copy a state dict into ``model``; the ``hm`` head's rows follow the class names (classes
-    the source lacks keep their fresh initialisation). Returns the classes that were copied."""
-    own = model.state_dict()
-    copied = [c for c in dst_classes if c in src_classes]
-    for key in ("heads.hm.weight", "heads.hm.bias"):
-        if key in state:
-            new = own[key].clone()
-            for c in copied:
-                new[dst_classes.index(c)] = state[key][src_classes.index(c)]
-            state = {**state, key: new}
-    model.load_state_dict(state)
-    return copied
-
-
-def initialise(cfg: TrainConfig, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:
-    """Load ``cfg.init`` into ``model``; returns whether BatchNorm statistics must stay frozen."""
-    if cfg.init == "none":
-        return False
-    if cfg.init == "synth":
-        from amot_cli.detect.onnx_model import default_model_path
-
-        path = default_model_path("amot-synth-s.onnx")
-    else:
-        path = Path(cfg.init)
-        if not path.is_file():
-            raise AmotError(f"--init {cfg.init}: no such file (use synth, none, a .pt or a .onnx)")
-    if path.suffix == ".onnx":
-        from amot_cli.detect.onnx_model import OnnxDetector
-
-        src_classes = list(OnnxDetector(path, threads=1).meta.classes)
-        src = build(cfg.arch, len(src_classes))
-        try:
-            load_folded_onnx(src, str(path))
-        except (KeyError, ValueError) as exc:
-            raise AmotError(f"--init {path}: not an export of {cfg.arch} ({exc})") from None
-        state, frozen = src.state_dict(), True
-    else:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-        state = ck.get("model", ck)
-        src_classes = list(ck.get("classes", cfg.classes))
-        frozen = bool(ck.get("bn_frozen", False))
-    try:
-        copied = transfer_hm(model, state, src_classes, cfg.classes)
-    except RuntimeError as exc:
-        raise AmotError(f"--init {path}: weights do not fit --arch {cfg.arch}: {str(exc).splitlines()[0]}") from None
-    echo(f"init from {path}: hm rows copied for {', '.join(copied) or 'no class'}"
-         + ("; BatchNorm statistics frozen (folded weights)" if frozen else ""))
-    return frozen
 
 
 def total_steps(cfg: TrainConfig) -> int:
@@ -196,8 +145,7 @@ def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
     """Train, validate, checkpoint and export; returns a summary (paths, last losses, val)."""
     from export.train_eval import export_run, validate
 
-    if cfg.arch not in ARCHS:
-        raise AmotError(f"--arch {cfg.arch}: choose from {', '.join(ARCHS)}")
+    arch = get_arch(cfg.arch)
     unknown = [c for c in cfg.classes if c not in VISDRONE_CATEGORY]
     if unknown:
         raise AmotError(f"unknown class name(s) {', '.join(unknown)} (VisDrone names: {', '.join(VISDRONE_CATEGORY)})")
@@ -210,9 +158,8 @@ def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
         open_data_dir(d, cfg.mot_classes)
     steps_total = total_steps(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
-    model = build(cfg.arch, len(cfg.classes))
-    weights = torch.tensor([cfg.class_weights.get(c, 1.0) for c in cfg.classes]) if cfg.class_weights else None
-    crit = PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau, class_weights=weights)
+    model = arch.build(cfg)
+    crit = arch.criterion(cfg, model)
     last, best = cfg.out / "last.pt", cfg.out / "best.pt"
     step, elapsed_before, best_score, ck = 0, 0.0, -1.0, None
     if cfg.resume and last.exists():
@@ -223,18 +170,17 @@ def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
         best_score, bn_frozen = float(ck.get("best_score", -1.0)), bool(ck.get("bn_frozen", False))
         echo(f"resumed {last} at step {step}")
     else:
-        bn_frozen = initialise(cfg, model, echo)
+        bn_frozen = arch.initialise(cfg, model, echo)
     if cfg.freeze == "backbone":
-        for name in BACKBONE:
-            for p in getattr(model, name).parameters():
-                p.requires_grad_(False)
+        for p in arch.backbone(model):
+            p.requires_grad_(False)
     model.to(device)
     crit.to(device)
     params = [p for p in list(model.parameters()) + list(crit.parameters()) if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-4)
     if ck is not None:
         opt.load_state_dict(ck["optimizer"])
-    echo(f"{cfg.arch}: {count_parameters(model)} params, classes {', '.join(cfg.classes)}; "
+    echo(f"{cfg.arch}: {count_parameters(model)} params ({sum(p.numel() for p in params)} trained), classes {', '.join(cfg.classes)}; "
          f"steps {step} -> {steps_total}, {cfg.batch} pairs a batch, device {device}")
     loader = DataLoader(_Batches(cfg, cfg.seed + step), batch_size=None, num_workers=cfg.workers,
                         prefetch_factor=2 if cfg.workers else None, persistent_workers=bool(cfg.workers))
@@ -270,7 +216,7 @@ def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, steps_total, cfg.lr, cfg.warmup, frac)
         batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-        loss, parts = crit(model(batch["images"]), batch)
+        loss, parts = crit(arch.train_outputs(model, batch["images"]), batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 10.0)
@@ -288,7 +234,7 @@ def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
             rec.update(step=step, lr=round(opt.param_groups[0]["lr"], 6), it_s=round(rate, 3),
                        elapsed_s=round(time.time() - t0, 1), eta_s=round(eta))
             record(rec)
-            terms = " ".join(f"{k} {rec[k]:.3f}" for k in ("hm", "wh", "reg", "wholemap", "nce", "idcls"))
+            terms = " ".join(f"{k} {rec[k]:.3f}" for k in arch.loss_terms)
             echo(f"step {step}/{steps_total}  loss {rec['loss']:.3f} ({terms})  {rate:.2f} it/s  "
                  f"ETA {int(eta // 60)}m{int(eta % 60):02d}s")
             running, t_log, step_log = {}, time.time(), step

@@ -15,15 +15,10 @@ from typing import Callable
 import numpy as np
 import torch
 
-from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.metrics.reid import EvalFrame, ModelEvaluator
+from export.arch import get_arch
 from export.datasets import DiskSequence, open_data_dir
-from export.jde_small import build, count_parameters
-
-
-def _meta(cfg, reid_dim: int, source: str = "") -> ModelMeta:
-    return ModelMeta(input_hw=tuple(cfg.input_hw), classes=tuple(cfg.classes), stride=4, wh_format="wh",
-                     reid_dim=reid_dim, source=source)
+from export.jde_small import count_parameters
 
 
 def eval_frames(seq: DiskSequence, limit: int, min_visibility: float = 0.25):
@@ -33,19 +28,11 @@ def eval_frames(seq: DiskSequence, limit: int, min_visibility: float = 0.25):
         yield EvalFrame(f.image_bgr, f.boxes_xywh, f.ids, f.classes, f.visibility >= min_visibility, f.ignore_xywh)
 
 
-def torch_runner(model: torch.nn.Module, device: torch.device):
-    """(1, 3, H, W) NumPy input -> contract outputs (``hm`` after the sigmoid) as NumPy."""
-    def run(x: np.ndarray) -> dict[str, np.ndarray]:
-        with torch.no_grad():
-            out = model(torch.from_numpy(x).to(device))
-        return {k: (torch.sigmoid(v) if k == "hm" else v).float().cpu().numpy() for k, v in out.items()}
-    return run
-
-
 def validate(model: torch.nn.Module, cfg, device: torch.device, echo: Callable[[str], None]) -> dict:
     """AP50 per class + ReID measures on ``cfg.val``; prints one line, returns the numbers."""
     model.eval()
-    ev = ModelEvaluator(torch_runner(model, device), _meta(cfg, model.heads["id"].out_channels))
+    arch = get_arch(cfg.arch)
+    ev = ModelEvaluator(arch.runner(model, device), arch.meta(cfg, model))
     for root in cfg.val:
         for seq in open_data_dir(root, cfg.mot_classes).sequences:
             ev.add_sequence(eval_frames(seq, cfg.val_frames))
@@ -74,18 +61,17 @@ def calibration_frames(cfg, count: int) -> list[np.ndarray]:
 
 def export_run(cfg, checkpoint: Path, echo: Callable[[str], None]) -> dict:
     """Export ``checkpoint`` to ``out/model.onnx`` (+ ``model-int8.onnx``) and write MODEL_CARD.md."""
-    from export.onnx_export import export_onnx
     from export.quantize import quantize_int8
 
     ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    model = build(ck.get("arch", cfg.arch), len(ck["classes"]))
+    arch = get_arch(ck.get("arch", cfg.arch))
+    model = arch.build(cfg)
     model.load_state_dict(ck["model"])
     model.eval()
     source = (f"amot train: {cfg.arch} ({count_parameters(model)} params), init {cfg.init}, "
               f"{checkpoint.name} step {ck['step']}")
     fp32 = cfg.out / "model.onnx"
-    report = export_onnx(model, fp32, _meta(cfg, model.heads["id"].out_channels, source))
-    echo(f"wrote {report.summary()}")
+    echo(f"wrote {arch.export(cfg, model, fp32, source)}")
     files = [fp32]
     if cfg.int8:
         q = quantize_int8(fp32, cfg.out / "model-int8.onnx", calibration_frames(cfg, cfg.calib_frames))
@@ -101,13 +87,12 @@ def export_run(cfg, checkpoint: Path, echo: Callable[[str], None]) -> dict:
             f"- init `{cfg.init}`, freeze `{cfg.freeze}`, BatchNorm statistics {'frozen' if ck.get('bn_frozen') else 'trained'}",
             f"- data: {', '.join(map(str, cfg.data)) or 'synthetic stream only'}; synthetic share "
             f"{cfg.synth_ratio if cfg.synth_ratio is not None else (0.0 if cfg.data else 1.0)}",
-            f"- losses: detection (focal, L1 wh/reg) + whole-map ReID cross-entropy (tau {cfg.tau}, both directions) "
-            f"+ InfoNCE among the batch's objects{' + identity classifier' if cfg.id_classifier else ''}",
+            *arch.describe(cfg),
             f"- {ck['step']} steps of {cfg.batch} pairs (gap 1..{cfg.max_gap}), AdamW lr {cfg.lr}, device {cfg.device}, "
             f"{ck.get('elapsed_s', 0) / 60:.1f} min; exported from `{checkpoint.name}`"]
     if losses:
         card.append(f"- last logged losses (step {losses[-1]['step']}): "
-                    + ", ".join(f"{k} {losses[-1][k]}" for k in ("loss", "hm", "wh", "reg", "wholemap", "nce", "idcls")))
+                    + ", ".join(f"{k} {losses[-1][k]}" for k in ("loss", *arch.loss_terms)))
     if vals:
         card += ["", "## Validation", "", f"On {', '.join(map(str, cfg.val))} (first {cfg.val_frames} frames per sequence):", ""]
         card += [f"- step {v['step']}: AP50 {v['val']['ap50']}, ReID {v['val']['reid']}, score {v['val']['score']}" for v in vals]

@@ -1,0 +1,165 @@
+"""What ``amot train`` needs to know about an architecture, behind one interface.
+
+The training loop (:mod:`export.train`), validation and export (:mod:`export.train_eval`) are
+one mechanism; an :class:`Arch` supplies the parts that differ: building the network, its
+loss, initialising it from ``--init``, which parameters ``--freeze backbone`` freezes, the
+training forward, the contract metadata and runner used by validation, and the ONNX export.
+:class:`JdeArch` is the small FairMOT-style JDE (``jde-small``, ``jde-medium``);
+:class:`export.train_nanodet.NanoDetArch` fine-tunes the bundled COCO NanoDet (``nanodet``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Iterable, Protocol
+
+import numpy as np
+import torch
+from torch import nn
+
+from amot_cli.detect.model_meta import ModelMeta
+from amot_cli.errors import AmotError
+from export.jde_small import ARCHS as JDE_ARCHS
+from export.jde_small import build, count_parameters, load_folded_onnx
+
+Runner = Callable[[np.ndarray], dict[str, np.ndarray]]
+
+
+class Arch(Protocol):
+    """One architecture family as the training loop sees it (``cfg``: a TrainConfig)."""
+
+    name: str
+    loss_terms: tuple[str, ...]   # the loss parts printed on each progress line
+    pad_value: float              # letterbox padding of the training crops (px units)
+
+    def build(self, cfg) -> nn.Module: ...
+    def criterion(self, cfg, model: nn.Module) -> nn.Module: ...
+    def initialise(self, cfg, model: nn.Module, echo: Callable[[str], None]) -> bool: ...
+    def backbone(self, model: nn.Module) -> Iterable[nn.Parameter]: ...
+    def train_outputs(self, model: nn.Module, images: torch.Tensor) -> dict[str, torch.Tensor]: ...
+    def meta(self, cfg, model: nn.Module, source: str = "") -> ModelMeta: ...
+    def runner(self, model: nn.Module, device: torch.device) -> Runner: ...
+    def export(self, cfg, model: nn.Module, path: Path, source: str) -> str: ...
+    def describe(self, cfg) -> list[str]: ...
+
+
+def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_classes: list[str],
+                dst_classes: tuple[str, ...]) -> list[str]:
+    """Copy a state dict into ``model``; the ``hm`` head's rows follow the class names (classes
+    the source lacks keep their fresh initialisation). Returns the classes that were copied."""
+    own = model.state_dict()
+    copied = [c for c in dst_classes if c in src_classes]
+    for key in ("heads.hm.weight", "heads.hm.bias"):
+        if key in state:
+            new = own[key].clone()
+            for c in copied:
+                new[dst_classes.index(c)] = state[key][src_classes.index(c)]
+            state = {**state, key: new}
+    model.load_state_dict(state)
+    return copied
+
+
+def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:
+    """Load ``cfg.init`` into a JDE ``model``; returns whether BatchNorm statistics must stay frozen."""
+    if cfg.init == "none":
+        return False
+    if cfg.init == "synth":
+        from amot_cli.detect.onnx_model import default_model_path
+
+        path = default_model_path("amot-synth-s.onnx")
+    else:
+        path = Path(cfg.init)
+        if cfg.init == "coco":
+            raise AmotError(f"--init coco fine-tunes the COCO NanoDet: use --arch nanodet, not {cfg.arch}")
+        if not path.is_file():
+            raise AmotError(f"--init {cfg.init}: no such file (use synth, coco, none, a .pt or a .onnx)")
+    if path.suffix == ".onnx":
+        from amot_cli.detect.onnx_model import OnnxDetector
+
+        src_classes = list(OnnxDetector(path, threads=1).meta.classes)
+        src = build(cfg.arch, len(src_classes))
+        try:
+            load_folded_onnx(src, str(path))
+        except (KeyError, ValueError) as exc:
+            raise AmotError(f"--init {path}: not an export of {cfg.arch} ({exc})") from None
+        state, frozen = src.state_dict(), True
+    else:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        state = ck.get("model", ck)
+        src_classes = list(ck.get("classes", cfg.classes))
+        frozen = bool(ck.get("bn_frozen", False))
+    try:
+        copied = transfer_hm(model, state, src_classes, cfg.classes)
+    except RuntimeError as exc:
+        raise AmotError(f"--init {path}: weights do not fit --arch {cfg.arch}: {str(exc).splitlines()[0]}") from None
+    echo(f"init from {path}: hm rows copied for {', '.join(copied) or 'no class'}"
+         + ("; BatchNorm statistics frozen (folded weights)" if frozen else ""))
+    return frozen
+
+
+class JdeArch:
+    """The small JDE network (FairMOT heads, stride 4) with :class:`export.losses.PairLoss`."""
+
+    loss_terms = ("hm", "wh", "reg", "wholemap", "nce", "idcls")
+    pad_value = 127.5
+    BACKBONE = ("stem", "s4", "s8", "s16", "s32")
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def build(self, cfg) -> nn.Module:
+        return build(self.name, len(cfg.classes))
+
+    def criterion(self, cfg, model: nn.Module) -> nn.Module:
+        from export.losses import PairLoss
+
+        weights = torch.tensor([cfg.class_weights.get(c, 1.0) for c in cfg.classes]) if cfg.class_weights else None
+        return PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau,
+                        class_weights=weights)
+
+    def initialise(self, cfg, model: nn.Module, echo: Callable[[str], None]) -> bool:
+        return initialise(cfg, model, echo)
+
+    def backbone(self, model: nn.Module) -> Iterable[nn.Parameter]:
+        return [p for name in self.BACKBONE for p in getattr(model, name).parameters()]
+
+    def train_outputs(self, model: nn.Module, images: torch.Tensor) -> dict[str, torch.Tensor]:
+        return model(images)
+
+    def meta(self, cfg, model: nn.Module, source: str = "") -> ModelMeta:
+        return ModelMeta(input_hw=tuple(cfg.input_hw), classes=tuple(cfg.classes), stride=4, wh_format="wh",
+                         reid_dim=model.heads["id"].out_channels, source=source)
+
+    def runner(self, model: nn.Module, device: torch.device) -> Runner:
+        """(1, 3, H, W) NumPy input -> contract outputs (``hm`` after the sigmoid) as NumPy."""
+        def run(x: np.ndarray) -> dict[str, np.ndarray]:
+            with torch.no_grad():
+                out = model(torch.from_numpy(x).to(device))
+            return {k: (torch.sigmoid(v) if k == "hm" else v).float().cpu().numpy() for k, v in out.items()}
+        return run
+
+    def export(self, cfg, model: nn.Module, path: Path, source: str) -> str:
+        from export.onnx_export import export_onnx
+
+        return export_onnx(model, path, self.meta(cfg, model, source)).summary()
+
+    def describe(self, cfg) -> list[str]:
+        return [f"- losses: detection (focal, L1 wh/reg) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
+                f"directions) + InfoNCE among the batch's objects{' + identity classifier' if cfg.id_classifier else ''}"]
+
+
+def arch_names() -> tuple[str, ...]:
+    return (*JDE_ARCHS, "nanodet")
+
+
+def get_arch(name: str) -> Arch:
+    """The :class:`Arch` called ``name``; AmotError for an unknown one."""
+    if name in JDE_ARCHS:
+        return JdeArch(name)
+    if name == "nanodet":
+        from export.train_nanodet import NanoDetArch
+
+        return NanoDetArch()
+    raise AmotError(f"--arch {name}: choose from {', '.join(arch_names())}")
+
+
+__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "transfer_hm"]
