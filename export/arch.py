@@ -30,6 +30,7 @@ class Arch(Protocol):
     name: str
     loss_terms: tuple[str, ...]   # the loss parts printed on each progress line
     pad_value: float              # letterbox padding of the training crops (px units)
+    batchnorm: bool               # whether the network has BatchNorm layers (for the model card)
 
     def build(self, cfg) -> nn.Module: ...
     def criterion(self, cfg, model: nn.Module) -> nn.Module: ...
@@ -101,6 +102,7 @@ class JdeArch:
 
     loss_terms = ("hm", "wh", "reg", "wholemap", "nce", "idcls")
     pad_value = 127.5
+    batchnorm = True
     BACKBONE = ("stem", "s4", "s8", "s16", "s32")
 
     def __init__(self, name: str) -> None:

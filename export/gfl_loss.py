@@ -40,8 +40,8 @@ def priors(input_hw: tuple[int, int], strides: tuple[int, ...], device: torch.de
     """(centres_xy (N, 2) px, stride (N,) px, level (N,) index) of a multi-level head's priors."""
     cells, stride = level_cells(input_hw, tuple(strides))
     level = np.concatenate([np.full(int((stride == s).sum()), k) for k, s in enumerate(strides)])
-    c = torch.as_tensor(np.asarray(cells) + 0.5, dtype=torch.float32, device=device)
-    s = torch.as_tensor(np.asarray(stride), dtype=torch.float32, device=device)
+    c = torch.as_tensor(np.array(cells) + 0.5, dtype=torch.float32, device=device)
+    s = torch.as_tensor(np.array(stride), dtype=torch.float32, device=device)
     return c * s[:, None], s, torch.as_tensor(level, device=device)
 
 

@@ -84,7 +84,9 @@ def export_run(cfg, checkpoint: Path, echo: Callable[[str], None]) -> dict:
             f"Command: `{cfg.command or 'amot train ...'}`", "",
             f"- architecture `{cfg.arch}`, {count_parameters(model)} parameters, classes {list(ck['classes'])}, "
             f"input {cfg.input_hw[1]}x{cfg.input_hw[0]}, crops {cfg.crop_hw[1]}x{cfg.crop_hw[0]} (WxH)",
-            f"- init `{cfg.init}`, freeze `{cfg.freeze}`, BatchNorm statistics {'frozen' if ck.get('bn_frozen') else 'trained'}",
+            f"- init `{cfg.init}`, freeze `{cfg.freeze}`, BatchNorm "
+            + (("statistics frozen" if ck.get("bn_frozen") else "statistics trained") if arch.batchnorm
+               else "folded into the convolutions (none to train)"),
             f"- data: {', '.join(map(str, cfg.data)) or 'synthetic stream only'}; synthetic share "
             f"{cfg.synth_ratio if cfg.synth_ratio is not None else (0.0 if cfg.data else 1.0)}",
             *arch.describe(cfg),

@@ -70,6 +70,7 @@ class NanoDetArch:
     name = "nanodet"
     loss_terms = ("qfl", "giou", "dfl", "pos")
     pad_value = 0.0   # NanoDet's letterbox pads black (amot.pad_value of the bundled model)
+    batchnorm = False  # folded into the convolutions by the TF.js export
 
     def _graph(self, cfg) -> TfjsGraph:
         if not cfg.weights:

@@ -15,7 +15,7 @@ onnx = pytest.importorskip("onnx")
 from export.appearance import AppearanceConfig, AppearanceMap  # noqa: E402
 from export.convert_nanodet import build_nanodet, convert, find_levels  # noqa: E402
 from export.tfjs_graph import TfjsError, TfjsModule, load_tfjs  # noqa: E402
-from tfjs_builder import TfjsBuilder, f16  # noqa: E402
+from tfjs_builder import TfjsBuilder, f16, nanodet_like  # noqa: E402
 
 
 def conv_nhwc(x: np.ndarray, f: np.ndarray, b: np.ndarray, stride: int) -> np.ndarray:
@@ -133,31 +133,8 @@ def test_colour_layout_by_hand() -> None:
     np.testing.assert_allclose(np.linalg.norm(out, axis=0), 1.0, atol=1e-6)
 
 
-def _nanodet_like(tmp_path: Path) -> Path:
-    """Two GFL levels (strides 8 and 16), 2 classes, reg_max 1, a 4-channel neck."""
-    rng = np.random.default_rng(2)
-    g = TfjsBuilder((1, 3, 32, 32))
-    nhwc = g.transpose("t0", "input_1", [0, 2, 3, 1])
-    a = g.conv("ca", nhwc, f16(rng.normal(size=(8, 8, 3, 4))), f16(rng.normal(size=4)), strides=8)
-    b = g.conv("cb", nhwc, f16(rng.normal(size=(8, 8, 3, 4))), None, strides=8)
-    neck8 = g.transpose("n8", g.node("neck", "Add", [a, b]), [0, 3, 1, 2])
-    outs = []
-    for i, src in enumerate([neck8, None]):
-        if src is None:  # level 16: pool the neck
-            src = g.transpose("n16", g.node("p16", "MaxPool", [g.transpose("tp", neck8, [0, 2, 3, 1])],
-                                            data_format={"s": "TkhXQw=="}, padding={"s": "VkFMSUQ="},
-                                            ksize={"list": {"i": ["1", "2", "2", "1"]}},
-                                            strides={"list": {"i": ["1", "2", "2", "1"]}}), [0, 3, 1, 2])
-        h = g.conv(f"head{i}", g.transpose(f"h{i}t", src, [0, 2, 3, 1]), f16(rng.normal(size=(1, 1, 4, 10))),
-                   f16(rng.normal(size=10)))
-        hn = g.transpose(f"head{i}n", h, [0, 3, 1, 2])
-        s = g.node(f"split{i}", "SplitV", [hn, g.const(f"sz{i}", np.array([2, 8])), g.const(f"ax{i}", np.array(1))])
-        outs.append(g.node(f"sig{i}", "Sigmoid", [s]))
-    return g.save(tmp_path, outs)
-
-
 def test_nanodet_outputs_follow_the_gfl_split_layout(tmp_path: Path) -> None:
-    path = _nanodet_like(tmp_path)
+    path = nanodet_like(tmp_path)
     cfg = AppearanceConfig(stride=8, window_hw=(3, 3), smooth=1)
     model = build_nanodet(path, cfg)
     levels = find_levels(model.body.graph)
@@ -179,7 +156,7 @@ def test_convert_writes_a_contract_2_gfl_model(tmp_path: Path) -> None:
     import onnxruntime as ort
 
     out = tmp_path / "nd.onnx"
-    report = convert(_nanodet_like(tmp_path / "g"), out, input_hw=(32, 64),
+    report = convert(nanodet_like(tmp_path / "g"), out, input_hw=(32, 64),
                      appearance=AppearanceConfig(stride=8, window_hw=(3, 3), smooth=1))
     assert max(report["max_abs_diff"].values()) < 1e-4
     props = {p.key: p.value for p in onnx.load(str(out)).metadata_props}

@@ -80,3 +80,28 @@ class TfjsBuilder:
 def f16(a: np.ndarray) -> np.ndarray:
     """The float16 round trip the shard applies to float weights."""
     return a.astype(np.float16).astype(np.float32)
+
+
+def nanodet_like(tmp_path: Path, weight_std: float = 1.0) -> Path:
+    """A NanoDet-like graph: two GFL levels (strides 8 and 16), 2 classes, reg_max 1, a
+    4-channel neck; filters N(0, weight_std), biases N(0, 1) (seed 2), stored as float16."""
+    rng = np.random.default_rng(2)
+    g = TfjsBuilder((1, 3, 32, 32))
+    nhwc = g.transpose("t0", "input_1", [0, 2, 3, 1])
+    a = g.conv("ca", nhwc, f16(rng.normal(size=(8, 8, 3, 4)) * weight_std), f16(rng.normal(size=4)),
+               strides=8)
+    b = g.conv("cb", nhwc, f16(rng.normal(size=(8, 8, 3, 4)) * weight_std), None, strides=8)
+    neck8 = g.transpose("n8", g.node("neck", "Add", [a, b]), [0, 3, 1, 2])
+    outs = []
+    for i, src in enumerate([neck8, None]):
+        if src is None:  # level 16: pool the neck
+            src = g.transpose("n16", g.node("p16", "MaxPool", [g.transpose("tp", neck8, [0, 2, 3, 1])],
+                                            data_format={"s": "TkhXQw=="}, padding={"s": "VkFMSUQ="},
+                                            ksize={"list": {"i": ["1", "2", "2", "1"]}},
+                                            strides={"list": {"i": ["1", "2", "2", "1"]}}), [0, 3, 1, 2])
+        h = g.conv(f"head{i}", g.transpose(f"h{i}t", src, [0, 2, 3, 1]), f16(rng.normal(size=(1, 1, 4, 10)) * weight_std),
+                   f16(rng.normal(size=10)))
+        hn = g.transpose(f"head{i}n", h, [0, 3, 1, 2])
+        s = g.node(f"split{i}", "SplitV", [hn, g.const(f"sz{i}", np.array([2, 8])), g.const(f"ax{i}", np.array(1))])
+        outs.append(g.node(f"sig{i}", "Sigmoid", [s]))
+    return g.save(tmp_path, outs)

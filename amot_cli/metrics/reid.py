@@ -117,13 +117,13 @@ class ModelEvaluator:
 
     def add_sequence(self, frames) -> None:
         """frames: iterable of :class:`EvalFrame`."""
-        from amot_cli.detect.decode import decode_heads
+        from amot_cli.detect.heads import family
         from amot_cli.detect.preprocess import preprocess
 
         for f in frames:
             tensor, lb = preprocess(f.image_bgr, self.meta)
             out = self.run(tensor)
-            dets, _ = decode_heads(out, self.meta, lb, f.image_bgr.shape[:2], min_score=0.05)
+            dets, _ = family(self.meta).decode(out, self.meta, lb, f.image_bgr.shape[:2], min_score=0.05)
             boxes = dets.boxes_xyxy
             keep = np.ones(len(boxes), bool)
             if len(f.ignore_xywh) and len(boxes):
