@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = list(next(iter(summary.values()))["association_ms"])
     lines += [common.markdown_table(["tree", *[f"assoc:{s}" for s in steps]],
                                     [[n, *[r["association_ms"][s] for s in steps]] for n, r in summary.items()]), ""]
-    common.write_results(args.out, "ab_speed", payload, "\n".join(lines))
+    common.write_results(args.out, "ab_speed_video" if args.save_video else "ab_speed", payload, "\n".join(lines))
     return 0
 
 

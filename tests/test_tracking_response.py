@@ -188,9 +188,9 @@ def test_block_bounds_hold_for_every_cell():
     for blk in range(nb):
         cells = resp.cells_of_blocks(np.array([blk]), (37, 53))
         assert (exact[:, cells].max(axis=1) <= ub[:, blk] + 1e-5).all()
-        cell_ub = np.concatenate([b, u[:, None]], 1) @ s.cell_rows[cells].T
+        cell_ub = np.concatenate([b, u[:, None]], 1) @ s.cell_rows[:, cells]
         assert (exact[:, cells] <= cell_ub + 1e-5).all()
-    assert s.cell_rows.shape == (37 * 53, p + 1)
+    assert s.cell_rows.shape == (p + 1, 37 * 53)
 
 
 def test_random_maps_fall_back_and_the_engine_stops_summarising():

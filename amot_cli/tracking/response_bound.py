@@ -33,8 +33,7 @@ class MapSummary:
     nb = ceil(H / BLOCK) * ceil(W / BLOCK) blocks).
 
     basis_dp: (D, p) float32, orthonormal columns.
-    cell_rows: (HW, p + 1) float32, cell-major (a cell's bound reads one contiguous row):
-        columns 0..p-1 = a_k = B^T x_k, column p = e_k >= ||x_k - B a_k||.
+    cell_rows: (p + 1, HW) float32: rows 0..p-1 = a_k = B^T x_k, row p = e_k >= ||x_k - B a_k||.
     block_rows: (2p + 1, nb) float32: per block the midpoint and half-width of its a_k box
         (rows 0..p-1 and p..2p-1) and the largest e_k (row 2p), so one product
         [b, |b|, u] @ block_rows bounds every block.
@@ -63,8 +62,8 @@ def summarize(reid_map_dhw: NDArray[np.float32], map_hw: tuple[int, int] | None 
     previous frame's: maps change slowly) instead of estimating one; any orthonormal basis
     keeps the bound exact, a good one prunes more.
 
-    Cost: one (HW x D) @ (D x p) product (one pass over the map), a few passes over the
-    (HW, p + 1) coordinates and, without ``basis_dp``, a basis from ``_BASIS_RUNS`` runs of
+    Cost: one (p x D) @ (D x HW) product (one pass over the map), a few passes over the
+    (p + 1, HW) coordinates and, without ``basis_dp``, a basis from ``_BASIS_RUNS`` runs of
     cells.
     """
     x = reid_map_dhw
@@ -77,19 +76,17 @@ def summarize(reid_map_dhw: NDArray[np.float32], map_hw: tuple[int, int] | None 
     else:
         basis = _dominant_basis(x, min(RANK, d))
     p = basis.shape[1]
-    # x^T @ B: the map is the (HW x D) operand, B the thin one -- 2x faster than B^T @ x, whose
-    # (p x HW) output starves the BLAS kernel (measured: 3.1 vs 6.4 ms at 128 x 41344, 1 thread)
-    rows = np.empty((hw, p + 1), np.float32)
-    coords = np.matmul(x.T, basis, out=rows[:, :p])       # (HW, p), written in place
-    e2 = np.einsum("hp,hp->h", coords, coords)
+    rows = np.empty((p + 1, hw), np.float32)
+    np.matmul(np.ascontiguousarray(basis.T), x, out=rows[:p])
+    e2 = np.einsum("ph,ph->h", rows[:p], rows[:p])
     # ||a_k|| > 1 proves a column longer than 1 (contract broken): never prune on this map.
     unit = bool(e2.max(initial=0.0) <= 1.0 + NORM_TOL)
     # e_k^2 = ||x_k||^2 - ||a_k||^2 <= 1 + tol - ||a_k||^2 (float32 sums: a few 1e-7 off)
     np.subtract(1.0 + NORM_TOL, e2, out=e2)
     np.maximum(e2, 0.0, out=e2)
     e2 += NORM_TOL
-    np.sqrt(e2, out=rows[:, p])
-    lo, hi = _block_extremes(rows.reshape(h, w, p + 1))
+    np.sqrt(e2, out=rows[p])
+    lo, hi = _block_extremes(rows.reshape(p + 1, h, w))
     block = np.empty((2 * p + 1, lo.shape[1]), np.float32)
     np.add(lo[:p], hi[:p], out=block[:p])
     block[:p] *= 0.5
@@ -99,25 +96,25 @@ def summarize(reid_map_dhw: NDArray[np.float32], map_hw: tuple[int, int] | None 
     return MapSummary(basis, rows, block, (h, w), unit)
 
 
-def _block_extremes(v_hwc: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """(H, W, C) -> per ``BLOCK`` x ``BLOCK`` block of cells the minimum and maximum, each
+def _block_extremes(v_chw: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """(C, H, W) -> per ``BLOCK`` x ``BLOCK`` block of cells the minimum and maximum, each
     (C, ceil(H / BLOCK) * ceil(W / BLOCK)) in row-major block order (edges padded by
-    replication). Reductions over whole rows of cells first: contiguous, so fast in NumPy."""
-    h, w, c = v_hwc.shape
+    replication). Reductions over whole rows first: contiguous, so fast in NumPy."""
+    c, h, w = v_chw.shape
     nh, nw = -(-h // BLOCK), -(-w // BLOCK)
     if (nh * BLOCK, nw * BLOCK) != (h, w):
-        v_hwc = np.pad(v_hwc, ((0, nh * BLOCK - h), (0, nw * BLOCK - w), (0, 0)), mode="edge")
-    v = v_hwc.reshape(nh, BLOCK, nw * BLOCK, c)
-    lo, hi = v[:, 0].copy(), v[:, 0].copy()
+        v_chw = np.pad(v_chw, ((0, 0), (0, nh * BLOCK - h), (0, nw * BLOCK - w)), mode="edge")
+    v = v_chw.reshape(c, nh, BLOCK, nw * BLOCK)
+    lo, hi = v[:, :, 0].copy(), v[:, :, 0].copy()
     for i in range(1, BLOCK):
-        np.minimum(lo, v[:, i], out=lo)
-        np.maximum(hi, v[:, i], out=hi)
-    lo4, hi4 = lo.reshape(nh, nw, BLOCK, c), hi.reshape(nh, nw, BLOCK, c)
-    lo, hi = lo4[:, :, 0].copy(), hi4[:, :, 0].copy()
+        np.minimum(lo, v[:, :, i], out=lo)
+        np.maximum(hi, v[:, :, i], out=hi)
+    lo4, hi4 = lo.reshape(c, nh, nw, BLOCK), hi.reshape(c, nh, nw, BLOCK)
+    lo, hi = lo4[..., 0].copy(), hi4[..., 0].copy()
     for i in range(1, BLOCK):
-        np.minimum(lo, lo4[:, :, i], out=lo)
-        np.maximum(hi, hi4[:, :, i], out=hi)
-    return lo.reshape(-1, c).T, hi.reshape(-1, c).T
+        np.minimum(lo, lo4[..., i], out=lo)
+        np.maximum(hi, hi4[..., i], out=hi)
+    return lo.reshape(c, -1), hi.reshape(c, -1)
 
 
 def cells_of_blocks(blocks: NDArray[np.intp], map_hw: tuple[int, int]) -> NDArray[np.intp]:
@@ -233,8 +230,8 @@ def candidate_cells(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummar
         return None
     cells = cells_of_blocks(np.flatnonzero(keep[rows].any(axis=0)), s.map_hw)
     qcell = np.concatenate([qaug[rows, :p], qaug[rows, 2 * p:]], axis=1)          # [b, u]
-    cell_ub = s.cell_rows[cells] @ qcell.T                                          # (K, R)
-    cells = cells[(cell_ub >= thr[rows]).any(axis=1)]
+    cell_ub = qcell @ s.cell_rows[:, cells]
+    cells = cells[(cell_ub >= thr[rows, None]).any(axis=0)]
     if cells.size == 0 or cells.size > FALLBACK_FRACTION * x.shape[1]:
         return None                    # (no cell: impossible for finite queries; stay exact)
     s.stats["candidates"] += int(cells.size) * rows.size
