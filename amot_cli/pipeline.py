@@ -204,7 +204,11 @@ class _Writer(threading.Thread):
         failed: list[BaseException] = []
         t = threading.Thread(target=spawn, name="start-ffmpeg", daemon=True)
         t.start()
-        t.join()
+        try:
+            t.join()
+        finally:   # a signal during the join: let the spawn finish so abort() sees the encoder
+            while t.is_alive():
+                t.join(0.05)
         if failed:
             raise failed[0]
 

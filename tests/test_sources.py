@@ -258,3 +258,15 @@ def test_non_ascii_paths(video: Path, tmp_path: Path) -> None:
     shutil.copy(video, clip)
     src = open_source(clip)
     assert src.name == "клип" and next(iter(src.frames()))[0] == 1
+
+
+def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path, capfd) -> None:
+    """A stop between starting the encoder and its first frame (e.g. Ctrl-C) leaves no file
+    and no "No frames have been written" warning from imageio-ffmpeg on stderr."""
+    from amot_cli.io.video_writer import H264Writer
+
+    writer = H264Writer(tmp_path / "clip.mp4", 25.0)
+    writer.open(64, 48)
+    writer.abort()
+    assert list(tmp_path.iterdir()) == []
+    assert capfd.readouterr().err == ""

@@ -7,6 +7,7 @@ temporary name in the target folder and renamed on :meth:`H264Writer.close`; :me
 """
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -69,13 +70,18 @@ class H264Writer:
         os.replace(self.tmp, self.path)
 
     def abort(self) -> None:
-        """Stop writing and delete the partial file."""
+        """Stop writing and delete the partial file (quietly: imageio-ffmpeg would warn
+        "No frames have been written" on stderr when stopped before the first frame)."""
         gen, self._gen = self._gen, None
         if gen is not None:
+            log = logging.getLogger("imageio_ffmpeg")
+            level, log.level = log.level, logging.ERROR
             try:
                 gen.close()
             except Exception:  # noqa: BLE001 - the partial file is removed either way
                 pass
+            finally:
+                log.setLevel(level)
         self.tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "H264Writer":
