@@ -123,7 +123,7 @@ class ModelEvaluator:
         for f in frames:
             tensor, lb = preprocess(f.image_bgr, self.meta)
             out = self.run(tensor)
-            dets, _ = family(self.meta).decode(out, self.meta, lb, f.image_bgr.shape[:2], min_score=0.05)
+            dets, frame = family(self.meta).decode(out, self.meta, lb, f.image_bgr.shape[:2], min_score=0.05)
             boxes = dets.boxes_xyxy
             keep = np.ones(len(boxes), bool)
             if len(f.ignore_xywh) and len(boxes):
@@ -135,7 +135,9 @@ class ModelEvaluator:
             self.ap.add(boxes[keep], dets.scores[keep], dets.classes[keep], np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]],
                         f.classes, ~np.asarray(f.visible, bool))
             vis = np.asarray(f.visible, bool)
-            self.reid.add(out["id"][0], boxes_to_cells(gt[vis], lb, self.meta.stride), np.asarray(f.ids)[vis])
+            # the decoder's unit map (it normalises the ``id`` output in place), as the tracker sees it
+            id_map = frame.reid_map_dhw.reshape(-1, *frame.map_hw) if frame is not None else out["id"][0]
+            self.reid.add(id_map, boxes_to_cells(gt[vis], lb, self.meta.stride), np.asarray(f.ids)[vis])
         self.reid.end_sequence()
 
     def result(self) -> dict:
