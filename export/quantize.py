@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import onnx.numpy_helper
 from numpy.typing import NDArray
 from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat,
                                       QuantType, quantize_static)
@@ -136,6 +137,21 @@ def _shape_preprocess(src: Path, dst: Path) -> Path:
         return src
 
 
+def check_scales(model: onnx.ModelProto) -> None:
+    """AmotError naming the tensors whose (De)QuantizeLinear scale is not a finite positive
+    number (an infinite calibration range that reached a quantized op would make them NaN)."""
+    inits = {i.name: i for i in model.graph.initializer}
+    bad = []
+    for node in model.graph.node:
+        if node.op_type in ("QuantizeLinear", "DequantizeLinear") and node.input[1] in inits:
+            scale = onnx.numpy_helper.to_array(inits[node.input[1]])
+            if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+                bad.append(node.input[0])
+    if bad:
+        raise AmotError(f"int8 quantization produced unusable scales for {', '.join(sorted(set(bad))[:5])}"
+                        " (an infinite or empty calibration range): keep those ops float")
+
+
 def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                   calib_images: Sequence[NDArray[np.uint8]], *,
                   fp32_heads: Sequence[str] | None = None, per_channel: bool = True,
@@ -184,14 +200,19 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         onnx.save_model(prepared, str(src))
         excluded = head_nodes(prepared, fp32_heads)
         q_path = Path(tmp) / "int8.onnx"
-        quantize_static(str(src), str(q_path), FrameCalibrationReader(calib_images, calib_meta),
-                        quant_format=QuantFormat.QDQ, per_channel=per_channel,
-                        activation_type=activation_type, weight_type=QuantType.QInt8,
-                        nodes_to_exclude=excluded, calibrate_method=method,
-                        op_types_to_quantize=list(op_types),
-                        extra_options={"ActivationSymmetric": False,
-                                       "WeightSymmetric": True})
+        # onnxruntime computes a range for every tensor, quantized or not; max-pool "SAME"
+        # padding (Pad with -inf, TF.js graphs) gives an infinite one and a NumPy warning for a
+        # tensor that is then left float. Silenced here; check_scales catches any that is used.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quantize_static(str(src), str(q_path), FrameCalibrationReader(calib_images, calib_meta),
+                            quant_format=QuantFormat.QDQ, per_channel=per_channel,
+                            activation_type=activation_type, weight_type=QuantType.QInt8,
+                            nodes_to_exclude=excluded, calibrate_method=method,
+                            op_types_to_quantize=list(op_types),
+                            extra_options={"ActivationSymmetric": False,
+                                           "WeightSymmetric": True})
         q_model = onnx.load_model(str(q_path))
+        check_scales(q_model)
     note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}, "
             f"{len(calib_images)} calibration frames at {hw[0]}x{hw[1]}"
             + (f", {'/'.join(fp32_heads)} heads kept float" if fp32_heads else "") + ")")
