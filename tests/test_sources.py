@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from amot_cli.errors import AmotError
-from amot_cli.io.sources import FrameReadError, discover_sources, natural_key, open_source
+from amot_cli.io.discover import discover_sources
+from amot_cli.io.sources import FrameReadError, natural_key, open_source
 from amot_cli.io.video_writer import H264Writer
 from amot_cli.synth.writer import write_sequences
 

@@ -172,7 +172,7 @@ def track(sources, out_dir, model, conf, input_size, classes, tracker_config, pr
                                 next_run_dir, run_batch)
     from amot_cli.detect.onnx_model import parse_input_size
     from amot_cli.io.frame_sink import open_jsonl
-    from amot_cli.io.sources import discover_sources
+    from amot_cli.io.discover import discover_sources
     from amot_cli.io.streams import StreamOptions, split_inputs, unique_stream_names
     from amot_cli.metrics.gates import enforce, parse_gates
     from amot_cli.pipeline import TrackOptions, effective_config
