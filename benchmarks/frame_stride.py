@@ -1,4 +1,4 @@
-"""Robustness to large displacements: IDF1 and AssA against the frame stride (1..6) for AMOT,
+"""Robustness to large displacements: HOTA, IDF1 and AssA against the frame stride (1..6) for AMOT,
 our baseline and peer trackers, all on the SAME detections and embeddings.
 
     python benchmarks/frame_stride.py [--model M] [--frames 80] [--strides 1 2 3 4 5 6]
@@ -79,28 +79,48 @@ def run_peers(args: argparse.Namespace, seqs: list[common.BenchSeq]) -> tuple[di
     return results, info
 
 
-def cell(result: dict[str, Any] | None, row: str, metric: str) -> str:
-    """One metric of the ``combined`` group (or the only split run) of a result."""
+def cell(result: dict[str, Any] | None, row: str, metric: str, group: str = "combined") -> str:
+    """One metric of a split's group (``combined``, or the only split run) of a result."""
     if result is None:
         return "–"
+    value = metric_value(result, row, metric, group)
+    return "–" if value is None else common.fmt_cell(value, metric)
+
+
+def metric_value(result: dict[str, Any], row: str, metric: str, group: str = "combined") -> float | None:
     groups = result["metrics"]
-    group = groups.get("combined") or next(iter(groups.values()))
-    return common.fmt_cell(group.get(row, {}).get(metric), metric)
+    g = groups.get(group) or (next(iter(groups.values())) if group == "combined" else None)
+    return None if g is None else g.get(row, {}).get(metric)
 
 
-def stride_table(strides: list[int], row: str, keys: list[str]) -> Any:
-    """A renderer: one line per tracker, IDF1 and AssA per stride (combined group)."""
+def stride_table(strides: list[int], row: str, keys: list[str], metrics: tuple[str, ...] = ("IDF1", "AssA"),
+                 group: str = "combined") -> Any:
+    """A renderer: one line per tracker, ``metrics`` per stride (one split's group, or
+    combined), then AMOT's margin over the best peer at each cell (percentage points)."""
     def render(results: dict[str, Any]) -> str:
-        headers = ["tracker", *[f"s{s} {k}" for s in strides for k in ("IDF1", "AssA")]]
+        headers = ["tracker", *[f"s{s} {k}" for s in strides for k in metrics]]
         body = []
         for key in keys:
             if spec_name(key, strides[0]) not in results:
                 continue
             label = results[spec_name(key, strides[0])]["label"].rsplit(" stride", 1)[0]
-            cells = [cell(results.get(spec_name(key, s)), row, m) for s in strides for m in ("IDF1", "AssA")]
+            cells = [cell(results.get(spec_name(key, s)), row, m, group) for s in strides for m in metrics]
             body.append([label, *cells])
-        title = "all classes (COMBINED)" if row == COMBINED else f"class `{row}` (the paper's figure)"
-        return "\n".join([f"### IDF1 / AssA against frame stride — {title}", "",
+        margins = []
+        for s in strides:
+            for m in metrics:
+                ours = results.get(spec_name("amot", s))
+                peers = [metric_value(results[spec_name(k, s)], row, m, group) for k in PEERS
+                         if spec_name(k, s) in results]
+                peers = [v for v in peers if v is not None]
+                mine = None if ours is None else metric_value(ours, row, m, group)
+                margins.append("–" if mine is None or not peers else f"{100 * (mine - max(peers)):+.1f}")
+        if any(v != "–" for v in margins):
+            body.append(["AMOT − best peer", *margins])
+        what = "all classes" if row == COMBINED else f"class `{row}`"
+        where = "COMBINED" if group == "combined" else f"split `{group}`"
+        note = " (the paper's figure)" if row != COMBINED else ""
+        return "\n".join([f"### {' / '.join(metrics)} against frame stride — {what}, {where}{note}", "",
                           common.markdown_table(headers, body), ""])
     return render
 
@@ -124,7 +144,9 @@ def finish(args: argparse.Namespace, seqs: list[common.BenchSeq], runs: dict[str
              f"Peer packages: {json.dumps(info.get('versions', info))}"]
     if info.get("errors"):
         notes.append(f"Peer failures: {json.dumps(info['errors'])}")
-    tables = [stride_table(args.strides, COMBINED, keys), stride_table(args.strides, "car", keys)]
+    tables = [stride_table(args.strides, COMBINED, keys, ("HOTA", "IDF1", "AssA"))]
+    tables += [stride_table(args.strides, COMBINED, keys, ("HOTA", "IDF1"), split) for split in args.splits]
+    tables.append(stride_table(args.strides, "car", keys))
     if 1 in args.strides:
         tables.append(speed_table(args.strides, keys))
     return common.finish_benchmark(NAME, "Frame stride: AMOT vs baseline vs peers", args, seqs, specs(args),
