@@ -13,9 +13,10 @@ import pytest
 
 from amot_cli.errors import AmotError, InputFormatError
 from amot_cli.io.mot_text import MotTable
-from amot_cli.metrics import evaluate, evaluate_tables
+from amot_cli.metrics import clear, evaluate, evaluate_tables
 from amot_cli.metrics.preprocess import inside_ignored
-from amot_cli.metrics.seqdata import box_iou
+from amot_cli.metrics.seqdata import box_iou, build_seq_data
+from benchmarks.id_switches import classify
 
 FIXTURES = Path(__file__).parent / "fixtures" / "metrics"
 GOLDEN = json.loads((FIXTURES / "golden.json").read_text())
@@ -87,6 +88,30 @@ def test_one_id_switch() -> None:
     assert m["MOTA"] == pytest.approx((12 - 0 - 1) / 12)
     # identity: object 1 best matched to id 1 for 3 of 6 frames -> 3 IDFN and 3 IDFP
     assert (m["IDTP"], m["IDFN"], m["IDFP"]) == (9, 3, 3)
+
+
+def test_id_switch_events_and_their_causes() -> None:
+    """Object 1 (gt id 1): frames 1-3 id 1, frame 4 id 2 (the track of object 2 jumps onto it:
+    a swap by an existing track), missed on frame 5, frame 6 a fresh id 7 (not re-found).
+    Object 2 (gt id 2): frames 1-3 id 2, frame 4 nothing (its track left), frames 5-6 id 2
+    again (no switch: the same id)."""
+    gt = _two_objects()
+    frames, ids, boxes = [], [], []
+    for f, x1, x2 in ((1, 1, 2), (2, 1, 2), (3, 1, 2), (4, 2, None), (5, None, 2), (6, 7, 2)):
+        for k, tid in ((1, x1), (2, x2)):
+            if tid is not None:
+                frames.append(f)
+                ids.append(tid)
+                boxes.append([(0.0 if k == 1 else 100.0) + 2 * f, 10.0, 20.0, 40.0])
+    pred = _tracks(frames, ids, boxes)
+    data = build_seq_data(gt, pred, 6)
+    events: list = []
+    res = clear.eval_sequence(data, switches=events)
+    assert res["IDSW"] == 2 == len(events)
+    # (0-based frame, gt, previous tracker id, new tracker id, frames since last matched);
+    # contiguous tracker ids: 1 -> 0, 2 -> 1, 7 -> 2
+    assert [(t, b, a, gap) for t, _g, b, a, gap in events] == [(3, 0, 1, 0), (5, 1, 2, 1)]
+    assert classify(data) == {"swap": 1, "not re-found: new track": 1}
 
 
 def test_fragmentation_and_misses() -> None:

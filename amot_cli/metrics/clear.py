@@ -31,8 +31,13 @@ def _zeros() -> Result:
     return res
 
 
-def eval_sequence(data: SeqData) -> Result:
-    """CLEAR counts and scores of one sequence."""
+def eval_sequence(data: SeqData, switches: list[tuple[int, int, int, int, int]] | None = None) -> Result:
+    """CLEAR counts and scores of one sequence.
+
+    switches: if given, one ``(frame index t, gt id, previous tracker id, new tracker id,
+    frames since the gt id was last matched)`` tuple is appended per identity switch (contiguous
+    ids of ``data``; t 0-based), for diagnostics (``benchmarks/id_switches.py``).
+    """
     res = _zeros()
     if data.num_tracker_dets == 0:  # TrackEval returns these without final fields
         res["CLR_FN"] = data.num_gt_dets
@@ -50,9 +55,10 @@ def eval_sequence(data: SeqData) -> Result:
     gt_frag = np.zeros(n_ids)          # number of tracked stretches
     last_tracker = np.full(n_ids, np.nan)       # last matched tracker id (for IDSW)
     prev_frame_tracker = np.full(n_ids, np.nan)  # tracker id matched on the previous frame
+    last_matched_t = np.full(n_ids, -1)          # frame index of the last match (diagnostics)
     tp = fn = fp = idsw = 0
     motp_sum = 0.0
-    for gt_ids, trk_ids, sim in zip(data.gt_ids, data.tracker_ids, data.similarity):
+    for t, (gt_ids, trk_ids, sim) in enumerate(zip(data.gt_ids, data.tracker_ids, data.similarity)):
         if gt_ids.size == 0:
             fp += trk_ids.size
             continue
@@ -69,7 +75,12 @@ def eval_sequence(data: SeqData) -> Result:
         matched_gt, matched_trk = gt_ids[rows], trk_ids[cols]
 
         before = last_tracker[matched_gt]
-        idsw += int(np.sum(~np.isnan(before) & (matched_trk != before)))
+        switched = ~np.isnan(before) & (matched_trk != before)
+        idsw += int(np.sum(switched))
+        if switches is not None:
+            for g, b, a in zip(matched_gt[switched], before[switched], matched_trk[switched]):
+                switches.append((t, int(g), int(b), int(a), t - int(last_matched_t[g]) - 1))
+        last_matched_t[matched_gt] = t
 
         gt_frames[gt_ids] += 1
         gt_matched[matched_gt] += 1
