@@ -158,7 +158,7 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                   calib_hw: tuple[int, int] | None = None, shape_preprocess: bool = True,
                   method: CalibrationMethod = CalibrationMethod.MinMax,
                   activation_type: QuantType = QuantType.QUInt8,
-                  op_types: Sequence[str] = QUANTIZED_OPS) -> QuantReport:
+                  op_types: Sequence[str] = QUANTIZED_OPS, reduce_range: bool = True) -> QuantReport:
     """Quantize a contract model to int8 weights and activations (QDQ, per-channel).
 
     Args:
@@ -175,6 +175,12 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         method: onnxruntime calibration method (MinMax by default).
         activation_type: QUInt8 (U8S8, the fast path of onnxruntime's x86 int8 kernels; measured
             here ~2.4x faster than S8S8 on the default model at 384x672) or QInt8.
+        reduce_range: 7-bit weights. On x86 CPUs with AVX2 but without VNNI (e.g. AMD Zen 2/3,
+            Intel before Ice Lake / Cascade Lake), onnxruntime's U8S8 kernels multiply with
+            VPMADDUBSW, whose int16 pair sums saturate for full-range 8-bit weights; measured
+            on an AMD EPYC (Zen 3, no VNNI) with 8-bit weights, the synthetic model's int8 AP50
+            fell from 0.89 to 0.58 for trucks. 7-bit weights cannot saturate; onnxruntime
+            documents this as the remedy. Costs about half a bit of weight precision.
     """
     if not calib_images:
         raise AmotError("int8 quantization needs at least one calibration frame")
@@ -207,13 +213,14 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
             quantize_static(str(src), str(q_path), FrameCalibrationReader(calib_images, calib_meta),
                             quant_format=QuantFormat.QDQ, per_channel=per_channel,
                             activation_type=activation_type, weight_type=QuantType.QInt8,
-                            nodes_to_exclude=excluded, calibrate_method=method,
+                            nodes_to_exclude=excluded, calibrate_method=method, reduce_range=reduce_range,
                             op_types_to_quantize=list(op_types),
                             extra_options={"ActivationSymmetric": False,
                                            "WeightSymmetric": True})
         q_model = onnx.load_model(str(q_path))
         check_scales(q_model)
-    note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}, "
+    note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}"
+            f"{', 7-bit weights (reduce_range)' if reduce_range else ''}, "
             f"{len(calib_images)} calibration frames at {hw[0]}x{hw[1]}"
             + (f", {'/'.join(fp32_heads)} heads kept float" if fp32_heads else "") + ")")
     props["amot.source"] = f"{meta.source}; {note}" if meta.source else note
