@@ -350,6 +350,13 @@ def model_info(detector: OnnxDetector) -> dict[str, Any]:
             "provisional": not bundled}
 
 
+def model_labels(paths: Sequence[str | Path]) -> dict[str, str]:
+    """Table label of each model path: its file name, or the path as given where two of the
+    models share a file name (e.g. ``models/x.onnx`` and ``runs/new/x.onnx``)."""
+    names = [Path(p).name for p in paths]
+    return {str(p): (Path(p).name if names.count(Path(p).name) == 1 else str(p)) for p in paths}
+
+
 def fmt_cell(v: Any, key: str = "") -> str:
     """Fractions as percentages with one decimal; counts as integers."""
     if v is None:

@@ -27,6 +27,10 @@ from amot_cli.metrics.detection import APAccumulator
 from amot_cli.synth import SyntheticScene, get_preset
 from amot_cli.synth.writer import sequence_seed
 
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.common import model_labels  # noqa: E402
+
 VEHICLES = (4, 5, 6, 9)
 
 
@@ -85,8 +89,9 @@ def main() -> int:
              f"`{result['command']}`", "",
              "| model | input | " + " | ".join(classes) + " | vehicles mean | net ms (median) |",
              "|---" * (len(classes) + 4) + "|"]
+    label = model_labels([r["model"] for r in rows])
     for r in rows:
-        lines.append(f"| {Path(r['model']).name} | {r['input_hw'][0]}x{r['input_hw'][1]} | "
+        lines.append(f"| {label[r['model']]} | {r['input_hw'][0]}x{r['input_hw'][1]} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes)
                      + f" | {r['ap50_vehicles_mean']:.3f} | {r['net_ms_median']:.1f} |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")

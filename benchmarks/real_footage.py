@@ -167,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
     clip = Path(args.clip) if args.clip else real_data.fetch_vtest()
     gt = real_data.load_fixture()
     models = [Path(m) for m in args.model] if args.model else [common.REPO / "models" / m for m in BUNDLED]
-    results = {m.name: bench_model(m, clip, gt, args) for m in models}
+    labels = common.model_labels(models)
+    results = {labels[str(m)]: bench_model(m, clip, gt, args) for m in models}
     payload = {"benchmark": "real_footage", "command": common.command_line(), "machine": common.machine_info(),
                "clip": str(clip), "fixture": str(real_data.FIXTURE.relative_to(common.REPO)),
                "annotated_frames": real_data.annotated_frames(gt), "results": results}

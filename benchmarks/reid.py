@@ -31,6 +31,10 @@ from amot_cli.metrics.reid import EvalFrame, ModelEvaluator
 from amot_cli.synth import SyntheticScene, get_preset
 from amot_cli.synth.writer import sequence_seed
 
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.common import model_labels  # noqa: E402
+
 
 def sequence_frames(preset: str, seed: int, index: int, frames: int):
     """The frames of ``amot synth --preset P --seed S`` sequence ``index`` as EvalFrames."""
@@ -81,10 +85,11 @@ def main(argv: list[str] | None = None) -> int:
              f"{result['machine']}", "", f"`{result['command']}`", "",
              f"| model | split | {head} | " + " | ".join(f"AP50 {c}" for c in classes) + " |",
              "|---" * (2 + 2 * len(gaps) + len(classes)) + "|"]
+    label = model_labels(args.models)
     for r in rows:
         cells = " | ".join(f"{r['reid'][g]['self_localisation']:.3f} | {r['reid'][g]['identity_accuracy']:.3f}"
                            for g in gaps)
-        lines.append(f"| {Path(r['model']).name} | {r['preset']}:{r['seed']} x {r['num_seqs']} | {cells} | "
+        lines.append(f"| {label[r['model']]} | {r['preset']}:{r['seed']} x {r['num_seqs']} | {cells} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes) + " |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
