@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     classes = sorted({c for r in rows for c in r["ap50"]})
     head = " | ".join(f"loc g{g} | id g{g}" for g in gaps)
-    lines = [f"Whole-map ReID diagnostic, {args.frames} frames per sequence; {result['date']}, "
+    lines = ["## ReID diagnostic: what AMC's whole-map query finds (`benchmarks/reid.py`)", "",
+             f"Whole-map ReID diagnostic, {args.frames} frames per sequence; {result['date']}, "
              f"{result['machine']}", "", f"`{result['command']}`", "",
              f"| model | split | {head} | " + " | ".join(f"AP50 {c}" for c in classes) + " |",
              "|---" * (2 + 2 * len(gaps) + len(classes)) + "|"]

@@ -46,7 +46,7 @@ def rebuild_results_md(out: Path, mode: str, argv: list[str], timings: dict[str,
              "(`benchmarks/results/`). How to rerun: `benchmarks/README.md`.", "",
              "Runtime of this run: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items()) + ".",
              "", discussion, ""]
-    for name in ("real_footage", "appearance_real", "reid", "ablation", "sweeps", "frame_stride", "speed",
+    for name in ("real_footage", "appearance_real", "reid", "ablation", "sweeps", "frame_stride", "id_switches", "speed",
                  "association"):
         md = out / f"{name}.md"
         if md.is_file():
