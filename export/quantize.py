@@ -179,8 +179,9 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
             Intel before Ice Lake / Cascade Lake), onnxruntime's U8S8 kernels multiply with
             VPMADDUBSW, whose int16 pair sums saturate for full-range 8-bit weights; measured
             on an AMD EPYC (Zen 3, no VNNI) with 8-bit weights, the synthetic model's int8 AP50
-            fell from 0.89 to 0.58 for trucks. 7-bit weights cannot saturate; onnxruntime
-            documents this as the remedy. Costs about half a bit of weight precision.
+            fell from 0.89 to 0.58 for trucks. 7-bit weights cannot saturate; onnxruntime's
+            quantization guide suggests it for non-VNNI x86. Costs one bit of weight precision
+            (no AP change measured on the bundled models).
     """
     if not calib_images:
         raise AmotError("int8 quantization needs at least one calibration frame")

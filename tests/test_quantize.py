@@ -32,3 +32,16 @@ def test_finite_scales_pass() -> None:
 def test_unusable_scales_are_named(scale: float) -> None:
     with pytest.raises(AmotError, match=r"unusable scales for x\b"):
         check_scales(_qdq_model(scale))
+
+
+@pytest.mark.parametrize("name", ["amot-synth-s-int8.onnx", "amot-coco-nanodet-int8.onnx"])
+def test_bundled_int8_weights_are_7_bit(name: str) -> None:
+    """Every int8 weight of the bundled int8 models lies in [-64, 64] (``reduce_range``): with
+    full-range weights onnxruntime's AVX2 U8S8 kernels saturate on CPUs without VNNI (measured:
+    truck AP50 0.89 -> 0.58 on an AMD Zen 3)."""
+    from pathlib import Path
+
+    model = onnx.load(str(Path(__file__).resolve().parents[1] / "models" / name))
+    weights = [numpy_helper.to_array(t) for t in model.graph.initializer if t.data_type == TensorProto.INT8]
+    assert len(weights) > 10
+    assert max(int(np.abs(w.astype(np.int32)).max()) for w in weights) <= 64

@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Sequence
 
 from amot_cli.errors import AmotError
-from amot_cli.io.sources import (VIDEO_EXTS, FrameSource, _is_mot_imdir, _sequence_kind, natural_key,
-                                 open_source)
+from amot_cli.io.sources import (VIDEO_EXTS, FrameSource, is_mot_imdir, natural_key, open_source,
+                                 sequence_kind)
 
 KIND_ORDER = {"mot": 0, "visdrone": 1, "images": 2, "video": 3}  # who keeps a clashing name
 _GLOB_CHARS = re.compile(r"[*?\[]")
@@ -22,7 +22,7 @@ _MAX_DEPTH = 3  # batch folders are searched this many levels down
 def _expand_folder(folder: Path, depth: int, found: list[FrameSource],
                    failures: list[tuple[str, str]]) -> None:
     """Add the sequences in ``folder`` (itself one, or a batch folder searched ``depth`` deep)."""
-    if _sequence_kind(folder) is not None or _is_mot_imdir(folder):
+    if sequence_kind(folder) is not None or is_mot_imdir(folder):
         _try_open(folder, found, failures)
         return
     if depth <= 0:

@@ -315,7 +315,7 @@ def open_image_folder(folder: Path, kind: str = "images") -> FrameSource:
                        images=tuple(images))
 
 
-def _sequence_kind(folder: Path) -> str | None:
+def sequence_kind(folder: Path) -> str | None:
     """'mot' / 'visdrone' / 'images' if ``folder`` itself is one sequence, else None."""
     if (folder / "seqinfo.ini").is_file():
         return "mot"
@@ -324,7 +324,8 @@ def _sequence_kind(folder: Path) -> str | None:
     return "visdrone" if folder.parent.name == "sequences" else "images"
 
 
-def _is_mot_imdir(folder: Path) -> bool:
+def is_mot_imdir(folder: Path) -> bool:
+    """True if ``folder`` is the image folder (``imDir``) of a MOTChallenge sequence."""
     ini = folder.parent / "seqinfo.ini"
     return bool(folder.name) and ini.is_file() and _read_seqinfo(ini).get("imdir", "img1") == folder.name
 
@@ -339,9 +340,9 @@ def open_source(path: str | Path) -> FrameSource:
     if not p.exists():
         raise AmotError(f"{p}: no such file or folder")
     if p.is_dir():
-        if _is_mot_imdir(p):
+        if is_mot_imdir(p):
             return open_mot(p.parent)  # the imDir of a MOT sequence: the sequence itself
-        kind = _sequence_kind(p)
+        kind = sequence_kind(p)
         if kind == "mot":
             return open_mot(p)
         if kind is None:
