@@ -18,6 +18,21 @@ the one that followed it), ``re-found by another track`` (gap >= 1, old track), 
 re-found: new track`` (gap >= 1, fresh track). The last one is what AMC's whole-map search
 should remove; the first two are what a bad cost creates.
 
+A second table explains AMOT's ``not re-found`` switches from the stage-1 costs themselves
+(``Tracker.stage1_observer`` on a second AMOT tracker fed the same frames; its output must be
+the AMOT row's). On the frame where the fresh track is confirmed -- the detection that
+confirms it is the box it outputs there -- the old track's stage-1 entry for that detection
+is put in one class:
+
+* ``old track gone``: the old track was not in stage 1 (removed, expired, other class);
+* ``C_App >= limit``: appearance alone would not match either;
+* ``C_App < limit, vetoed`` (Tracked / Lost): appearance would match, but C_uni is over the
+  limit because C_AMC * C_IOU is near 1 (form 1: C_uni >= C_AMC * C_IOU); the two columns
+  after it count how often the forward peak (D_f) or the backward peak (D_b) was within
+  3 sigma of the right place;
+* ``C_uni < limit, lost the assignment``: the pair was admissible; the Hungarian step gave
+  the detection or the track to another pairing.
+
 Writes benchmarks/results/id_switches.json and id_switches.md.
 """
 from __future__ import annotations
@@ -29,13 +44,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from amot_cli.io.mot_text import MotTable  # noqa: E402
 from amot_cli.metrics import clear  # noqa: E402
 from amot_cli.metrics.preprocess import class_views  # noqa: E402
 from amot_cli.metrics.seqdata import SeqData, build_seq_data  # noqa: E402
 from amot_cli.tracking.config import TrackerConfig  # noqa: E402
+from amot_cli.tracking.costs import Stage1Costs, iou_matrix  # noqa: E402
+from amot_cli.tracking.track import TrackState  # noqa: E402
 from benchmarks import common  # noqa: E402
 from benchmarks.common import BenchSeq, TrackerSpec  # noqa: E402
 
@@ -44,25 +63,97 @@ ROWS = (("AMOT", "amot", TrackerConfig.preset("amot")),
         ("AMOT without MTC", "amot_nomtc", TrackerConfig.preset("amot", mtc=False)),
         ("baseline", "baseline", TrackerConfig.preset("baseline")))
 CATEGORIES = ("swap", "swap, new track", "re-found by another track", "not re-found: new track")
+WHY = ("old track gone", "C_App >= limit", "C_App < limit, vetoed: Tracked", "C_App < limit, vetoed: Lost",
+       "vetoed, D_f <= 3 sigma", "vetoed, D_b <= 3 sigma", "C_uni < limit, lost the assignment")
 
 
 def specs(args: argparse.Namespace) -> list[TrackerSpec]:
     return [TrackerSpec(name, cfg, 1, label) for label, name, cfg in ROWS]
 
 
-def classify(data: SeqData) -> Counter:
-    """Counts per category (``CATEGORIES``) of one sequence-and-class's identity switches."""
+def switch_events(data: SeqData) -> tuple[list[tuple[int, int, int, int, int]], NDArray[np.int64]]:
+    """CLEAR's switch events (t, gt, before, after, gap) and each tracker id's first timestep."""
     events: list[tuple[int, int, int, int, int]] = []
     clear.eval_sequence(data, switches=events)
     first_seen = np.full(max(data.num_tracker_ids, 1), np.iinfo(np.int64).max)
     for t, ids in enumerate(data.tracker_ids):
         first_seen[ids] = np.minimum(first_seen[ids], t)
+    return events, first_seen
+
+
+def classify(data: SeqData) -> Counter:
+    """Counts per category (``CATEGORIES``) of one sequence-and-class's identity switches."""
+    events, first_seen = switch_events(data)
     out: Counter = Counter()
     for t, _gt, _before, after, gap in events:
-        last_matched = t - gap - 1
-        fresh = first_seen[after] > last_matched
+        fresh = first_seen[after] > t - gap - 1
         out[CATEGORIES[(2 if gap else 0) + int(fresh)]] += 1
     return out
+
+
+class Stage1Explainer(common.TrackerSink):
+    """A second AMOT tracker that keeps its stage-1 costs and, per sequence, puts each
+    ``not re-found`` switch in one ``WHY`` class (see the module docstring)."""
+
+    def __init__(self, config: TrackerConfig) -> None:
+        super().__init__(TrackerSpec("amot_explained", config))
+        self.counts: dict[str, Counter] = {}
+        self._records: dict[int, list[Stage1Costs]] = {}
+
+    def begin(self, seq: BenchSeq) -> None:
+        super().begin(seq)
+        self._records = {}
+        assert self._tracker is not None
+        self._tracker.stage1_observer = lambda r: self._records.setdefault(r.frame_id, []).append(r)
+
+    def end(self, seq: BenchSeq) -> None:
+        super().end(seq)
+        counts = self.counts.setdefault(seq.split, Counter())
+        pred = self.run.tables[seq.name]
+        for _name, gt_view, pred_view in class_views(seq.gt, pred, "visdrone"):
+            data = build_seq_data(gt_view, pred_view, seq.num_frames, seq.name, seq.name)
+            counts.update(self._why(data, pred_view))
+        self._records = {}
+
+    def _why(self, data: SeqData, pred: MotTable) -> Counter:
+        cfg, out = self.run.spec.config, Counter()
+        original_ids = np.unique(pred.ids)
+        events, first_seen = switch_events(data)
+        for t, _gt, before, after, gap in events:
+            if gap == 0 or first_seen[after] <= t - gap - 1:
+                continue
+            old_id, new_id, frame = original_ids[before], original_ids[after], int(first_seen[after]) + 1
+            row = (pred.frames == frame) & (pred.ids == new_id)
+            xywh = pred.boxes_xywh[row][0]
+            box = np.r_[xywh[:2], xywh[:2] + xywh[2:]][None]
+            hit = [(r, int(np.flatnonzero(r.track_ids == old_id)[0]), j)
+                   for r in self._records.get(frame, []) if old_id in r.track_ids
+                   for j in np.flatnonzero(iou_matrix(box, r.det_boxes_xyxy)[0] > 0.99)[:1]]
+            if not hit:
+                out[WHY[0]] += 1
+                continue
+            r, i, j = hit[0]
+            if r.cost[i, j] < cfg.stage1_thresh:
+                out[WHY[6]] += 1
+            elif r.c_app[i, j] >= cfg.stage1_thresh:
+                out[WHY[1]] += 1
+            else:
+                out[WHY[3] if r.track_states[i] == TrackState.Lost else WHY[2]] += 1
+                near = 3.0 * cfg.sigma
+                out[WHY[4]] += int(r.d_forward_px is not None and r.d_forward_px[i, j] <= near)
+                out[WHY[5]] += int(r.d_backward_px is not None and r.d_backward_px[j, i] <= near)
+        return out
+
+
+def same_rows(a: MotTable, b: MotTable) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(
+        (a.frames, a.ids, a.boxes_xywh, a.classes), (b.frames, b.ids, b.boxes_xywh, b.classes)))
+
+
+def extra_sinks(args: argparse.Namespace) -> list[Stage1Explainer]:
+    """The explaining tracker (kept on ``args`` for ``finish``)."""
+    args.stage1_explainer = Stage1Explainer(ROWS[0][2])
+    return [args.stage1_explainer]
 
 
 def switch_counts(seqs: list[BenchSeq], run: common.TrackerRun) -> dict[str, dict[str, int]]:
@@ -94,14 +185,30 @@ def finish(args: argparse.Namespace, seqs: list[BenchSeq], runs: dict[str, commo
                       common.markdown_table(["tracker", *CATEGORIES, "total", "IDs (CLEAR)"], body), ""]
         return "\n".join(parts)
 
+    def why_table(_results: dict[str, Any]) -> str:
+        explainer = getattr(args, "stage1_explainer", None)
+        if explainer is None:
+            return ""
+        if not all(same_rows(explainer.run.tables[s.name], runs[ROWS[0][1]].tables[s.name]) for s in seqs):
+            raise RuntimeError("the explaining tracker's output differs from the AMOT row's")
+        groups = [*explainer.counts, *(["combined"] if len(explainer.counts) > 1 else [])]
+        total = sum(explainer.counts.values(), Counter())
+        body = [[g, counts[ROWS[0][1]][g][CATEGORIES[3]],
+                 *[(total if g == "combined" else explainer.counts[g])[k] for k in WHY]] for g in groups]
+        return "\n".join(["### Why AMOT did not re-find an object (stage-1 costs)", "",
+                          common.markdown_table(["split", "not re-found", *WHY], body), ""])
+
     notes = ["Categories: see the script's docstring. `total` must equal the CLEAR `IDs` column "
              "(the same matching)."]
+    explainer = getattr(args, "stage1_explainer", None)
+    why = {g: dict(c) for g, c in explainer.counts.items()} if explainer is not None else {}
     return common.finish_benchmark(NAME, "Identity switches by cause", args, seqs, specs(args), runs, det,
-                                   detector, [table], notes, extra={"switches": counts})
+                                   detector, [table, why_table], notes,
+                                   extra={"switches": counts, "not_refound_why": why})
 
 
 def main(argv: list[str] | None = None) -> None:
-    common.standalone_main(__doc__, specs, finish, argv)
+    common.standalone_main(__doc__, specs, finish, argv, extra_sinks=extra_sinks)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
     python benchmarks/run_all.py --quick     # 3 seqs x 40 frames per split, speed: 1 run, default size
     python benchmarks/run_all.py             # 10 seqs x 80 frames per split, speed: 3 runs, both sizes
 
-One detector pass feeds every tracker of ablation.py, sweeps.py and frame_stride.py at
-once (identical configs share a tracker) and writes the peers' npz; then peers_run.py
+One detector pass feeds every tracker of ablation.py, sweeps.py, frame_stride.py and
+id_switches.py at once (identical configs share a tracker) and writes the peers' npz; then peers_run.py
 runs in the peers venv, each benchmark writes its results/<name>.json|.md, speed.py runs,
 and RESULTS.md is rebuilt from the tables. The hand-written discussion of RESULTS.md
 (between ``<!-- discussion -->`` and ``<!-- /discussion -->``) is kept.
@@ -20,13 +20,13 @@ from pathlib import Path
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks import ablation, common, frame_stride, speed, sweeps  # noqa: E402
+from benchmarks import ablation, common, frame_stride, id_switches, speed, sweeps  # noqa: E402
 
 MODES = {  # accuracy: frames, seqs per split; speed: frames, repeats, sizes
     "quick": {"frames": 40, "num_seqs": 3, "speed": ["--frames", "30", "--repeats", "1", "--sizes", "672x384"]},
     "full": {"frames": 80, "num_seqs": 10, "speed": ["--frames", "60", "--repeats", "3"]},
 }
-BENCHES = (ablation, sweeps, frame_stride)
+BENCHES = (ablation, sweeps, frame_stride, id_switches)
 OPEN, CLOSE = "<!-- discussion -->", "<!-- /discussion -->"
 
 
@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> None:
     unique = list({s.name: s for s in specs}.values())
     print(f"lockstep pass: {len(seqs)} sequences, {len(unique)} tracker rows", file=sys.stderr)
     t0 = time.perf_counter()
-    runs, det = common.run_lockstep(seqs, detector, unique, frame_stride.extra_sinks(args))
+    runs, det = common.run_lockstep(seqs, detector, unique,
+                                    [*frame_stride.extra_sinks(args), *id_switches.extra_sinks(args)])
     timings["lockstep pass"] = time.perf_counter() - t0
     for bench in BENCHES:
         t0 = time.perf_counter()

@@ -173,3 +173,52 @@ def test_output_box_is_the_matched_detection_unless_kalman_is_asked(preset):
             if k >= 2:                                # Kalman-corrected: not the raw detection
                 assert np.abs(s.dets.boxes_xyxy - kf.boxes_xyxy[i]).max(axis=1).min() > 1e-2
     assert continued == (2 if preset == "amot" else 0)
+
+
+def _stage1_log(tracker: Tracker) -> dict[int, list]:
+    log: dict[int, list] = {}
+    tracker.stage1_observer = lambda r: log.setdefault(r.frame_id, []).append(r)
+    return log
+
+
+def test_stage1_observer_reports_the_cost_terms_hand_checked():
+    # two objects 200 px apart, 1 px/frame right; frame 2: every term by hand
+    gt = linear_gt([(100.0, 100.0), (300.0, 100.0)], [(1.0, 0.0)] * 2, 2)
+    scene = build_scene(gt, SceneOptions(box_noise_px=0.0))
+    tracker = _amot()
+    log = _stage1_log(tracker)
+    run(tracker, scene)
+    (rec,) = log[2]
+    assert rec.track_ids.tolist() == [1, 2] and rec.track_states.tolist() == [TrackState.Tracked] * 2
+    e1, e2 = scene[0].dets.embeddings, scene[1].dets.embeddings
+    np.testing.assert_allclose(rec.c_app, np.maximum(0, 1 - e1 @ e2.T), atol=1e-6)
+    # frame 1's boxes (zero velocity after initiation) vs frame 2's: 30x30 boxes 1 px apart
+    assert rec.c_iou[0, 0] == pytest.approx(1 - 29 * 30 / (2 * 900 - 29 * 30))
+    assert rec.c_iou[0, 1] == 1.0
+    # both peaks land on the object's own cell (+ the true sub-cell offset): on the centres
+    np.testing.assert_allclose(np.diag(rec.d_forward_px), 0.0, atol=1e-4)
+    np.testing.assert_allclose(np.diag(rec.d_backward_px), 0.0, atol=1e-4)
+    assert rec.d_forward_px[0, 1] == pytest.approx(200.0, abs=1e-3)
+    c_amc = 1 - np.exp(-(rec.d_forward_px + rec.d_backward_px.T) / (2 * 5.0 ** 2))
+    np.testing.assert_allclose(rec.c_amc, c_amc)
+    np.testing.assert_allclose(rec.cost, 1 - (1 - c_amc * rec.c_iou) * (1 - rec.c_app))
+
+
+def test_hidden_object_that_jumps_is_not_re_found_form_1_veto():
+    # object 1 is hidden on frames 5-6 (no detection, not in the map) while the camera jumps
+    # 80 px on frame 7: its Lost track's forward peak finds it and the appearance agrees, but
+    # the backward peak (over frame 6's map, where it is hidden) lands far away; with no IoU
+    # left, form 1 gives C_uni ~ 1 whatever C_App says -- the paper's method, documented in
+    # benchmarks/id_switches.py (the "vetoed: Lost" column)
+    gt = linear_gt([(100.0, 100.0), (300.0, 250.0)], [(1.0, 0.0)] * 2, 8, jumps={7: (80.0, 0.0)})
+    scene = build_scene(gt, SceneOptions(hidden={(5, 1), (6, 1)}))
+    tracker = _amot()
+    log = _stage1_log(tracker)
+    outputs = run(tracker, scene)
+    rec = next(r for r in log[7] if 1 in r.track_ids)
+    i, j = int(np.flatnonzero(rec.track_ids == 1)[0]), 0      # det 0 of frame 7 is object 1
+    assert rec.track_states[i] == TrackState.Lost
+    assert rec.c_app[i, j] < 0.05 and rec.c_iou[i, j] == 1.0
+    assert rec.d_forward_px[i, j] < 2.0 and rec.d_backward_px[j, i] > 100.0
+    assert rec.cost[i, j] > 0.99
+    assert 1 not in outputs[-1].ids.tolist() and 2 in outputs[-1].ids.tolist()

@@ -6,6 +6,8 @@ C_AMC. D_f is (M, N) as in the paper, D_b is (N, M) as in the paper.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -119,3 +121,23 @@ def linear_assignment(cost: FloatArray, thresh: float
     rows = np.flatnonzero(x >= 0)
     matches = np.stack([rows, x[rows]], axis=1).astype(np.intp)
     return matches, np.flatnonzero(x < 0), np.flatnonzero(y < 0)
+
+
+@dataclass
+class Stage1Costs:
+    """What stage 1 compared on one frame for one class group (``Tracker.stage1_observer``).
+
+    T track rows x N high-detection columns. Costs are unitless in [0, 1] (``cost`` can hold
+    inf where the motion gate is on); distances are image px; None where a term is off.
+    """
+
+    frame_id: int
+    track_ids: NDArray[np.int64]                 # (T,)
+    track_states: NDArray[np.int8]               # (T,) ``TrackState`` values
+    det_boxes_xyxy: NDArray[np.float32]          # (N, 4) image px
+    c_app: NDArray[np.float64]                   # (T, N)
+    c_iou: NDArray[np.float64]                   # (T, N) 1 - IoU(Kalman box, det)
+    c_amc: NDArray[np.float64] | None            # (T, N)
+    d_forward_px: NDArray[np.float64] | None     # (T, N) D_f
+    d_backward_px: NDArray[np.float64] | None    # (N, T) D_b
+    cost: NDArray[np.float64]                    # (T, N) what the Hungarian step got

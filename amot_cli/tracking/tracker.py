@@ -73,7 +73,9 @@ class _Frame:
 
 class Tracker:
     """Online multi-class tracker. ``update`` once per frame, in order; ``reset`` between
-    sequences. ``last_timings`` holds the seconds spent per step (``STEPS``) last frame.
+    sequences. ``last_timings`` holds the seconds spent per step (``STEPS``) last frame;
+    ``stage1_observer``, when set, is called with every stage-1 cost matrix and its terms
+    (``costs.Stage1Costs``; diagnostics such as benchmarks/id_switches.py).
 
     config: thresholds (default ``TrackerConfig()``, the paper's); frame_rate: of the frames fed
     (scales the Lost-track buffer); response_method: "auto", "dense" or "pruned" -- how the AMC /
@@ -89,6 +91,8 @@ class Tracker:
         self.frame_rate = float(frame_rate)
         self.max_time_lost = self.config.max_time_lost(self.frame_rate)
         self.last_timings: dict[str, float] = {}
+        #: called with each frame's ``costs.Stage1Costs`` (per class group) when set
+        self.stage1_observer: Callable[[costs.Stage1Costs], None] | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -161,19 +165,26 @@ class Tracker:
 
     # ------------------------------------------------------------------ costs
     def _stage1_cost(self, f: _Frame, r: Idx, c: Idx) -> NDArray[np.float64]:
-        cfg = self.config
+        cfg, observer = self.config, self.stage1_observer
         c_app = costs.appearance_cost(f.t_smooth[r], f.dets.embeddings[c])
-        c_amc = self._amc(f, r, c)
+        d_f, d_b = self._amc_distances(f, r, c)
+        c_amc = None if d_f is None and d_b is None else costs.amc_cost(d_f, d_b, cfg.sigma)
+        need_iou = not cfg.appearance or c_amc is not None or observer is not None
+        c_iou = self._iou_cost(f, r, c) if need_iou else None
         if not cfg.appearance:     # no appearance map (TrackerConfig.motion_only): 1 - IoU
-            cost = self._iou_cost(f, r, c)
+            cost = c_iou
         elif c_amc is None:        # AMC off / no map: the baseline's C_App
             cost = c_app
         else:
-            cost = costs.unified_cost(self._iou_cost(f, r, c), c_app, c_amc, cfg.cost_form)
+            cost = costs.unified_cost(c_iou, c_app, c_amc, cfg.cost_form)
         if cfg.motion_gate:
             d2 = kalman.gating_distance(f.means[r], f.covs[r],
                                         kalman.xyxy_to_xyah(f.dets.boxes_xyxy[c]))
             cost = costs.fuse_motion(cost, d2)
+        if observer is not None:
+            observer(costs.Stage1Costs(
+                self.frame_id, np.array([f.tracks[k].track_id for k in r], np.int64),
+                f.t_state[r], f.dets.boxes_xyxy[c], c_app, c_iou, c_amc, d_f, d_b, cost))
         return cost
 
     def _iou_cost(self, f: _Frame, r: Idx, c: Idx) -> NDArray[np.float64]:
@@ -194,12 +205,18 @@ class Tracker:
 
     def _amc(self, f: _Frame, r: Idx, c: Idx) -> NDArray[np.float64] | None:
         """C_AMC (tracks r, dets c) from the directions available this frame, else None."""
-        d_f = None if f.fwd is None else costs.pairwise_distance(f.fwd.centers_px[r],
-                                                                 f.d_centers[c])
-        d_b = None if f.bwd_px is None else costs.pairwise_distance(f.bwd_px[c], f.t_otrk[r])
+        d_f, d_b = self._amc_distances(f, r, c)
         if d_f is None and d_b is None:
             return None
         return costs.amc_cost(d_f, d_b, self.config.sigma)
+
+    def _amc_distances(self, f: _Frame, r: Idx, c: Idx
+                       ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        """D_f (len(r), len(c)) and D_b (len(c), len(r)) in image px; None: direction off."""
+        d_f = None if f.fwd is None else costs.pairwise_distance(f.fwd.centers_px[r],
+                                                                 f.d_centers[c])
+        d_b = None if f.bwd_px is None else costs.pairwise_distance(f.bwd_px[c], f.t_otrk[r])
+        return d_f, d_b
 
     def _match(self, f: _Frame, cost_fn: Callable[[_Frame, Idx, Idx], NDArray[np.float64]],
                rows: Idx, cols: Idx, thresh: float) -> tuple[Idx, Idx, Idx]:
