@@ -10,18 +10,22 @@ from numpy.typing import NDArray
 
 from amot_cli.synth.world import MARKINGS_BGR
 
+VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
+
 if TYPE_CHECKING:
     from amot_cli.synth.scene import SyntheticScene
 
 _SHADOW = (38, 40, 42)
 
 
-def _shrink(poly: NDArray[np.float64], fx: float, fy: float, shift: float = 0.0) -> NDArray[np.int32]:
-    """Scale a 4-corner body polygon about its centre along its own axes (fx along length)."""
+def _shrink(poly: NDArray[np.float64], fx: float, fy: float, shift: float = 0.0,
+            side: float = 0.0) -> NDArray[np.int32]:
+    """Scale a 4-corner body polygon about its centre along its own axes (fx along length),
+    the centre moved by ``shift`` half-lengths towards the front and ``side`` half-widths."""
     c = poly.mean(0)
     u = (poly[1] - poly[0]) / 2  # half length axis
     v = (poly[3] - poly[0]) / 2  # half width axis
-    cc = c + u * shift
+    cc = c + u * shift + v * side
     pts = np.array([cc - u * fx - v * fy, cc + u * fx - v * fy, cc + u * fx + v * fy, cc - u * fx + v * fy])
     return np.round(pts * 16).astype(np.int32)
 
@@ -30,14 +34,39 @@ def _fill(img: NDArray[np.uint8], pts16: NDArray[np.int32], colour) -> None:
     cv2.fillConvexPoly(img, pts16, tuple(float(c) for c in colour), cv2.LINE_AA, 4)
 
 
-def _draw_vehicle(img, poly, colour, marking, marking_pos, zoom) -> None:
+_GLASS = (30, 32, 36)
+_CARGO = np.array([205.0, 208.0, 206.0])   # the light box of a truck, tinted by the cab colour
+
+
+def _draw_vehicle(img, poly, cls, colour, marking, marking_pos, zoom) -> None:
+    """A vehicle seen from above, drawn by type as it looks from a drone: a car has a hood,
+    windscreen, roof, rear window and trunk; a van a short hood and one long roof; a truck a cab
+    and a light cargo box; a bus a windscreen at the very front, side window rows and a roof
+    unit. Sizes alone do not tell the types apart (the camera zooms), the shapes do."""
+    colour = np.asarray(colour, np.float64)
     off = np.array([2.5, 2.5]) * zoom
     _fill(img, _shrink(poly + off, 1.0, 1.0), _SHADOW)
-    _fill(img, _shrink(poly, 1.0, 1.0), colour)
-    dark = np.clip(np.asarray(colour) * 0.55, 0, 255)
-    _fill(img, _shrink(poly, 0.12, 0.8, 0.45), (30, 32, 36))            # windscreen
-    _fill(img, _shrink(poly, 0.42, 0.72, -0.05), np.clip(np.asarray(colour) * 0.85 + 10, 0, 255))  # roof
-    _fill(img, _shrink(poly, 0.08, 0.7, -0.55), dark)                   # rear window
+    roof = np.clip(colour * 0.85 + 10, 0, 255)
+    if cls == VAN:
+        _fill(img, _shrink(poly, 1.0, 1.0), colour)
+        _fill(img, _shrink(poly, 0.1, 0.82, 0.66), _GLASS)                   # windscreen
+        _fill(img, _shrink(poly, 0.72, 0.8, -0.2), roof)                     # one long roof
+        _fill(img, _shrink(poly, 0.025, 0.8, -0.93), colour * 0.55)          # rear doors' edge
+    elif cls == TRUCK:
+        _fill(img, _shrink(poly, 0.24, 0.92, 0.76), colour)                  # cab
+        _fill(img, _shrink(poly, 0.05, 0.8, 0.9), _GLASS)                    # its windscreen
+        _fill(img, _shrink(poly, 0.71, 1.0, -0.29), np.clip(_CARGO * 0.8 + colour * 0.2, 0, 255))  # box
+    elif cls == BUS:
+        _fill(img, _shrink(poly, 1.0, 1.0), colour)
+        _fill(img, _shrink(poly, 0.04, 0.85, 0.95), _GLASS)                  # windscreen
+        for side in (-0.8, 0.8):                                             # side window rows
+            _fill(img, _shrink(poly, 0.82, 0.13, -0.05, side), colour * 0.45)
+        _fill(img, _shrink(poly, 0.16, 0.45, 0.05), (150, 152, 150))         # roof unit
+    else:
+        _fill(img, _shrink(poly, 1.0, 1.0), colour)
+        _fill(img, _shrink(poly, 0.12, 0.8, 0.45), _GLASS)                   # windscreen
+        _fill(img, _shrink(poly, 0.42, 0.72, -0.05), roof)                   # roof
+        _fill(img, _shrink(poly, 0.08, 0.7, -0.55), colour * 0.55)           # rear window
     if marking >= 0:
         _fill(img, _shrink(poly, 0.1, 0.35, marking_pos), MARKINGS_BGR[marking])
 
@@ -73,7 +102,8 @@ def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[n
         if upright[i]:
             _draw_pedestrian(img, polys[i], tr.colour[i], tr.marking[i])
         else:
-            _draw_vehicle(img, polys[i], tr.colour[i], tr.marking[i], tr.marking_pos[i], zoom)
+            _draw_vehicle(img, polys[i], int(tr.classes[i]), tr.colour[i], tr.marking[i], tr.marking_pos[i],
+                          zoom)
     occ = scene.occluders
     for x1, y1, x2, y2 in occ.bridges_xyxy:
         corners = np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]]) @ m[:, :2].T + m[:, 2]
