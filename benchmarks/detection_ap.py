@@ -6,6 +6,11 @@
 The sequences are exactly those of ``amot synth OUT --preset uav --num-seqs 10 --seed 1000``
 (rendered in memory, JPEG round-trip included). Writes ``benchmarks/results/detection_ap.json``
 and ``.md``. Ground truth too hidden to evaluate (flag 0) is "difficult" (VOC rule).
+
+A second table takes the detections the tracker acts on (score > 0.4, its ``high_thresh``):
+per class the recall there and each false positive's cause (``false_positive_causes``) --
+on an object of another class, a second box on an object already found, a partial box
+(IoU 0.1-0.5 with some object), or background.
 """
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ import os
 import platform
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import cv2
@@ -23,7 +29,7 @@ import numpy as np
 
 from amot_cli.detect.model_meta import VISDRONE_NAME
 from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size
-from amot_cli.metrics.detection import APAccumulator
+from amot_cli.metrics.detection import APAccumulator, iou_xyxy
 from amot_cli.synth import SyntheticScene, get_preset
 from amot_cli.synth.writer import sequence_seed
 
@@ -32,6 +38,46 @@ if __package__ in (None, ""):
 from benchmarks.common import model_labels  # noqa: E402
 
 VEHICLES = (4, 5, 6, 9)
+HIGH = 0.4
+FP_CAUSES = ("other class", "duplicate", "partial box", "background")
+
+
+def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+                          min_score: float = HIGH) -> Counter:
+    """One frame's detections above ``min_score`` against its ground truth, VOC matching per
+    class (score order, IoU >= 0.5, each object once; difficult objects neither count nor
+    are missed). Returns counts keyed (class id, outcome): "tp", "gt" (non-difficult
+    objects), or a ``FP_CAUSES`` cause of a false positive. det_xyxy (N, 4), det_scores (N,),
+    det_classes (N,), gt_xyxy (M, 4) px, gt_classes (M,), gt_difficult (M,) bool."""
+    out: Counter = Counter()
+    gt_classes, gt_difficult = np.asarray(gt_classes), np.asarray(gt_difficult, bool)
+    for c in gt_classes[~gt_difficult]:
+        out[(int(c), "gt")] += 1
+    keep = np.flatnonzero(np.asarray(det_scores) > min_score)
+    keep = keep[np.argsort(-np.asarray(det_scores)[keep], kind="stable")]
+    iou = iou_xyxy(np.asarray(det_xyxy).reshape(-1, 4)[keep], np.asarray(gt_xyxy).reshape(-1, 4)) \
+        if len(gt_classes) else np.zeros((len(keep), 0))
+    found = np.zeros(len(gt_classes), bool)
+    for row, k in enumerate(keep):
+        c = int(det_classes[k])
+        same = gt_classes == c
+        free = np.flatnonzero(same & ~found & (iou[row] >= 0.5))
+        if len(free):
+            j = free[np.argmax(iou[row, free])]
+            found[j] = True
+            if not gt_difficult[j]:
+                out[(c, "tp")] += 1
+            continue
+        if (same & (iou[row] >= 0.5)).any():
+            cause = "duplicate"
+        elif (~same & (iou[row] >= 0.5)).any():
+            cause = "other class"
+        elif (iou[row] >= 0.1).any():
+            cause = "partial box"
+        else:
+            cause = "background"
+        out[(c, cause)] += 1
+    return out
 
 
 def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
@@ -46,7 +92,7 @@ def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
 
 def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=0.05)
-    acc = APAccumulator()
+    acc, causes = APAccumulator(), Counter()
     net_ms = []
     for image, f, min_vis in frames:
         tensor, lb = det.preprocess(image)
@@ -55,13 +101,19 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         net_ms.append((time.perf_counter() - t0) * 1000)
         d, _ = det.decode(out, lb, image.shape[:2])
         gt = f.boxes_xywh.astype(np.float64)
-        acc.add(d.boxes_xyxy, d.scores, d.classes, np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]], f.classes,
-                f.visibility < min_vis)
+        gt_xyxy = np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]]
+        acc.add(d.boxes_xyxy, d.scores, d.classes, gt_xyxy, f.classes, f.visibility < min_vis)
+        causes.update(false_positive_causes(d.boxes_xyxy, d.scores, d.classes, gt_xyxy, f.classes,
+                                            f.visibility < min_vis))
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
+    at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
+                                  **{k: causes[(c, k)] for k in FP_CAUSES}}
+               for c in sorted({c for c, _ in causes})}
     veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
     return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
             "ap50_vehicles_mean": round(float(np.mean(veh)), 4) if veh else None,
-            "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms)}
+            "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms),
+            "at_high_thresh": at_high}
 
 
 def main() -> int:
@@ -94,6 +146,14 @@ def main() -> int:
         lines.append(f"| {label[r['model']]} | {r['input_hw'][0]}x{r['input_hw'][1]} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes)
                      + f" | {r['ap50_vehicles_mean']:.3f} | {r['net_ms_median']:.1f} |")
+    lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, and "
+              "false positives by cause", "",
+              "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " |",
+              "|---" * (4 + len(FP_CAUSES)) + "|"]
+    for r in rows:
+        for name, v in r["at_high_thresh"].items():
+            lines.append(f"| {label[r['model']]} | {name} | {v['gt']} | {v['recall']:.3f} | "
+                         + " | ".join(str(v[k]) for k in FP_CAUSES) + " |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
