@@ -34,6 +34,7 @@ from amot_cli.detections import Detections, ReidFrame
 from amot_cli.io.mot_text import MotTable, read_mot
 from amot_cli.io.sources import open_mot, open_source
 from amot_cli.metrics import evaluate_tables
+from amot_cli.synth import RENDER_VERSION
 from amot_cli.synth.writer import write_sequences
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.tracker import STEPS, Tracker
@@ -81,7 +82,7 @@ def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
     root = data_dir / f"{split.name}-n{split.num_seqs}-f{split.frames}"
     marker = root / "split.json"
     want = {"preset": split.preset, "seed": split.seed, "num_seqs": split.num_seqs,
-            "frames": split.frames, "size": [1280, 720], "fps": 30.0}
+            "frames": split.frames, "size": [1280, 720], "fps": 30.0, "render": RENDER_VERSION}
     have = json.loads(marker.read_text()) if marker.is_file() else {}
     if {k: v for k, v in have.items() if k != "sequences"} != want or "sequences" not in have:
         print(f"writing split: amot synth {root} --preset {split.preset} --num-seqs {split.num_seqs} "

@@ -40,6 +40,7 @@ import time  # noqa: E402
 from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size  # noqa: E402
 from amot_cli.io.sources import open_video  # noqa: E402
 from amot_cli.pipeline import TrackOptions, track_sequence  # noqa: E402
+from amot_cli.synth import RENDER_VERSION  # noqa: E402
 from amot_cli.synth.writer import write_sequences  # noqa: E402
 from amot_cli.tracking.config import TrackerConfig  # noqa: E402
 from amot_cli.tracking.tracker import STEPS  # noqa: E402
@@ -51,8 +52,8 @@ STAGES = ("decode", "preprocess", "network", "decode_heads", "association", "dra
 
 
 def make_video(data_dir: Path, frames: int) -> Path:
-    """The 1280x720 ``uav`` test video (written once per frame count)."""
-    root = data_dir / f"speed-{frames}"
+    """The 1280x720 ``uav`` test video (written once per frame count and renderer version)."""
+    root = data_dir / f"speed-{frames}-r{RENDER_VERSION}"
     written = sorted(root.glob("*.mp4"))
     if not written:
         written = [w.video for w in write_sequences(root, 1, frames, 4000, "uav", video=True,

@@ -9,9 +9,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amot_cli.synth.presets import PRESETS, SceneConfig, get_preset
+from amot_cli.synth.render import RENDER_VERSION
 from amot_cli.synth.scene import SynthFrame, SyntheticScene
 
-__all__ = ["PRESETS", "SceneConfig", "SynthFrame", "SyntheticScene", "get_preset", "iter_sequence",
+__all__ = ["PRESETS", "RENDER_VERSION", "SceneConfig", "SynthFrame", "SyntheticScene", "get_preset", "iter_sequence",
            "render_frames"]
 
 

@@ -11,6 +11,9 @@ from numpy.typing import NDArray
 from amot_cli.synth.world import MARKINGS_BGR
 
 VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
+#: bumped whenever the drawing changes, so that caches of rendered scenes know they are stale
+#: (2: each vehicle type its own top-down shape)
+RENDER_VERSION = 2
 
 if TYPE_CHECKING:
     from amot_cli.synth.scene import SyntheticScene
