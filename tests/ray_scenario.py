@@ -38,6 +38,9 @@ def run(cmd: list[str], timeout: float = 240) -> dict:
     return {"rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr}
 
 
+KILL_DELAY_S = 2.0   # between the partial video appearing and the SIGKILL
+
+
 def wait_until(predicate, timeout_s: float) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -87,8 +90,13 @@ def kill_phase(work: Path, vis: Path, node_tmp: Path, common: list) -> dict:
                          if scratch.is_dir() else None, 60)
     killed = None
     if partial:
-        killed = int(partial.parent.parent.name.split("-", 1)[0])  # <pid>-slow-XXXX
-        os.kill(killed, signal.SIGKILL)
+        # The attempt announces itself to the progress actor without waiting (a task blocked in
+        # ray.get lends its CPU away); on a loaded machine that message can still be in flight
+        # when the partial video appears, and a SIGKILL then loses it. Give it time to land.
+        time.sleep(KILL_DELAY_S)
+        if partial.is_file():    # still encoding: kill it mid-sequence
+            killed = int(partial.parent.parent.name.split("-", 1)[0])  # <pid>-slow-XXXX
+            os.kill(killed, signal.SIGKILL)
     out, err = proc.communicate(timeout=240)
     return {"rc": proc.returncode, "stdout": out, "stderr": err, "killed_pid": killed}
 

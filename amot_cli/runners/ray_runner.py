@@ -9,6 +9,9 @@ and package versions). What is shipped: see :mod:`amot_cli.runners.shipping`.
 
 Faults: a worker process or node that dies mid-sequence makes Ray run the task again
 (``max_retries``, :data:`MAX_RETRIES`); a new attempt starts the sequence from its first frame.
+``attempt`` in the summary counts the attempts whose start reached the progress actor: the
+start is sent without waiting (a task blocked in ``ray.get`` lends its CPU away), so a worker
+killed within moments of starting can go uncounted.
 A source that fails is reported as in a local run. A stop signal cancels the outstanding
 tasks; ``summary.json`` already holds every finished sequence, so ``--resume`` continues.
 """
