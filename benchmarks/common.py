@@ -164,11 +164,10 @@ class TrackerSink:
             return
         cfg = self.run.spec.config
         if reid is not None and (cfg.amc or cfg.mtc):
-            # Own copy of the frame: the response summary is cached in ``ReidFrame.derived``
-            # and would otherwise be paid by the first tracker and reused by the others
-            # (``replace`` would pass the same ``derived`` dict on; the map is already unit).
-            reid = dataclasses.replace(reid, reid_map_dhw=reid.reid_map_dhw.copy(), derived={},
-                                       normalised=True)
+            # Own frame, same (read-only) arrays: the response summary is cached in
+            # ``ReidFrame.derived`` and would otherwise be paid by the first tracker and reused
+            # by the others (``replace`` alone would pass the same dict on).
+            reid = dataclasses.replace(reid, derived={}, normalised=True)
         t0 = time.perf_counter()
         out = self._tracker.update(dets, reid, image_hw)
         self.run.update_s += time.perf_counter() - t0
