@@ -30,8 +30,12 @@ MAX_OBJECTS = 384
 class SamplerConfig:
     """input_hw: letterbox size (H, W) px; crop_hw: training crop px; scale_range: random rescale
     of the letterboxed frame; max_gap: frames between the two of a pair (1..max_gap);
-    min_visibility: objects below it are no positives; min_inside: share of a box that must
-    stay inside the crop; num_ids: classes of FairMOT's identity classifier (labels wrap);
+    min_visibility: an object is a positive if its visibility times the share of its box
+    inside the crop reaches this (the evaluation's rule: a synthetic frame's visibility already
+    counts the share inside the image, and a crop edge is an image edge); an object below it
+    is neither positive nor background -- its cells are ignored where no positive's Gaussian
+    lies, as the evaluation ignores it (VOC "difficult"); num_ids: classes of FairMOT's
+    identity classifier (labels wrap);
     pad_value: letterbox / crop padding in pixel units (the model's ``amot.pad_value``)."""
 
     input_hw: tuple[int, int] = (384, 672)
@@ -40,7 +44,6 @@ class SamplerConfig:
     max_gap: int = 10
     flip_prob: float = 0.5
     min_visibility: float = 0.25
-    min_inside: float = 0.5
     stride: int = 4
     num_ids: int = 20000
     pad_value: float = 127.5
@@ -137,12 +140,15 @@ class PairSampler:
         cls = np.full(k_max, -1, np.int64)
         box_cells = np.zeros((k_max, 4), np.float32)
         n = 0
+        unsupervised = np.zeros((oh, ow), bool)  # cells of objects too hidden or cut to be positives
         for (x, y, w, h), cat, oid, vis in zip(boxes_xywh, f.classes, f.ids, f.visibility):
             channel = self.cat_to_channel.get(int(cat))
             x1, y1, x2, y2 = max(x, 0), max(y, 0), min(x + w, cw), min(y + h, ch)
-            if channel is None or x2 <= x1 or y2 <= y1 or vis < cfg.min_visibility or n >= k_max:
+            if channel is None or x2 <= x1 or y2 <= y1 or n >= k_max:
                 continue
-            if (x2 - x1) * (y2 - y1) < cfg.min_inside * w * h:
+            if vis * (x2 - x1) * (y2 - y1) < cfg.min_visibility * w * h:
+                unsupervised[max(0, math.ceil(y1 / s - 0.5)):math.ceil(y2 / s - 0.5),
+                             max(0, math.ceil(x1 / s - 0.5)):math.ceil(x2 / s - 0.5)] = True
                 continue
             bw, bh = (x2 - x1) / s, (y2 - y1) / s
             cx, cy = (x1 + x2) / 2 / s, (y1 + y2) / 2 / s
@@ -156,6 +162,7 @@ class PairSampler:
             lab[n] = keys[n] % cfg.num_ids
             box_cells[n] = (x1 / s, y1 / s, x2 / s, y2 / s)
             n += 1
+        ign[unsupervised & (hm.max(axis=0) == 0)] = 1.0
         hm_valid = np.array([VISDRONE_CATEGORY.get(c, 11) in f.categories for c in self.classes], np.float32)
         return {"hm": hm, "hm_valid": hm_valid, "ignore": ign, "ind": ind, "mask": mask, "wh": wh,
                 "reg": reg, "ids": lab, "keys": keys, "box_cells": box_cells, "cls": cls}

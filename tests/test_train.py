@@ -72,6 +72,32 @@ def test_pair_sampler_targets_hand_values() -> None:
     np.testing.assert_array_equal(tb["hm_valid"], [0, 1, 0, 1, 1])  # UAVDT-like: no pedestrian/van
 
 
+def test_objects_too_cut_or_hidden_are_ignored_not_background() -> None:
+    # 128x224 image halved into the 64x112 crop (cells 16 x 28 at stride 4).
+    # 0: a bus 60 % inside the right edge -> positive, box clipped; 1: a car 20 % inside the
+    # bottom edge -> its cells ignored; 2: a car hidden to visibility 0.2 -> ignored; 3: a
+    # pedestrian inside 2's box -> positive, and the cells of its Gaussian are not ignored.
+    f = _frame([[184, 20, 64, 24], [20, 120, 24, 40], [100, 60, 48, 32], [116, 68, 8, 8]],
+               [1, 2, 3, 4], [9, 4, 4, 1])
+    f.visibility[:] = [1.0, 1.0, 0.2, 1.0]
+    cfg = SamplerConfig(input_hw=(64, 112), crop_hw=(64, 112), scale_range=(1.0, 1.0), flip_prob=0.0)
+    t = {k: v[0] for k, v in PairSampler([_TwoFrames(f, f)], DEFAULT_CLASSES, cfg, seed=0).batch(1).items()}
+    assert t["mask"].sum() == 2
+    # bus: (92, 10, 32, 12) px in the crop -> clipped to x 92..112 -> cells 23..28, centre 25.5
+    np.testing.assert_allclose(t["box_cells"][0], [23.0, 2.5, 28.0, 5.5])
+    assert t["cls"][0] == 4 and t["ind"][0] == 4 * 28 + 25
+    # car 1: (10, 60, 12, 20) px, rows 60..64 inside -> cells x 2..4 (centres 10..22 px), row 15
+    assert t["ignore"][15, 2:5].all() and t["hm"][:, 15, 2:5].max() == 0
+    # car 2: (50, 30, 24, 16) px -> cells x 12..17, y 7..10; the pedestrian keeps
+    # its Gaussian supervised (centre (60, 36) px -> cell (15, 9)), the rest of the car's cells are ignored
+    assert t["cls"][1] == 0 and t["ind"][1] == 9 * 28 + 15
+    ped = t["hm"].max(axis=0) > 0
+    car2 = np.zeros((16, 28), bool)
+    car2[7:11, 12:18] = True
+    assert ped[car2].any() and not t["ignore"][car2 & ped].any() and t["ignore"][car2 & ~ped].all()
+    assert t["ignore"].sum() == (car2 & ~ped).sum() + 3
+
+
 def test_focal_loss_and_gather_hand_values() -> None:
     gt = torch.zeros(1, 1, 2, 2)
     gt[0, 0, 0, 0] = 1.0

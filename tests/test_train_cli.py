@@ -72,3 +72,17 @@ def test_without_torch_it_says_how_to_install(tmp_path: Path) -> None:
                           timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == "amot: error: amot train needs torch and onnx: pip install 'amot[export]'"
+
+
+def test_vehicle_shares_fix_the_named_types_and_split_the_rest() -> None:
+    from amot_cli.commands.train_cmd import _vehicle_shares
+    from amot_cli.errors import AmotError
+
+    # defaults car .62 van .16 truck .11 bus .11; van .3 and bus .25 leave .45 for car:truck = .62:.11
+    car, van, truck, bus = _vehicle_shares("van=0.3,bus=0.25")
+    assert (van, bus) == (0.3, 0.25)
+    assert car == pytest.approx(0.45 * 0.62 / 0.73) and truck == pytest.approx(0.45 * 0.11 / 0.73)
+    assert _vehicle_shares("car=0.25,van=0.25,truck=0.25,bus=0.25") == (0.25, 0.25, 0.25, 0.25)
+    for bad in ("van=0.8,bus=0.3", "car=0.5,van=0.1,truck=0.1,bus=0.1", "lorry=0.2", "van=x"):
+        with pytest.raises(AmotError):
+            _vehicle_shares(bad)

@@ -64,6 +64,22 @@ def _weights(spec: str | None, classes: tuple[str, ...], option: str = "--class-
     return out
 
 
+def _vehicle_shares(spec: str) -> tuple[float, float, float, float]:
+    """'van=0.3,bus=0.2' -> (car, van, truck, bus) shares summing to 1: the named types take
+    their shares, the others split the rest in the generator's default proportions."""
+    from amot_cli.synth.world import VEHICLE_TYPES
+
+    order = ("car", "van", "truck", "bus")
+    named = _weights(spec, order, "--vehicle-share")
+    default = dict(zip(order, (VEHICLE_TYPES[c][2] for c in (4, 5, 6, 9))))
+    taken = sum(named.values())
+    rest = [n for n in order if n not in named]
+    if taken > 1 + 1e-9 or (not rest and abs(taken - 1) > 1e-6):
+        raise AmotError(f"--vehicle-share {spec}: the shares must sum to 1 (at most 1 if a type is left out)")
+    k = (1 - taken) / sum(default[n] for n in rest) if rest else 0.0
+    return tuple(named.get(n, default[n] * k) for n in order)  # type: ignore[return-value]
+
+
 @click.command("train")
 @click.option("--data", "data", multiple=True, type=click.Path(path_type=Path),
               help="Data folder in VisDrone-MOT, UAVDT or MOTChallenge layout (repeatable).")
@@ -101,8 +117,11 @@ def _weights(spec: str | None, classes: tuple[str, ...], option: str = "--class-
 @click.option("--class-weight", default=None, help="Heatmap loss weights, e.g. van=2.")
 @click.option("--synth-presets", default="uav=0.6,hard=0.25,easy=0.15", show_default=True,
               help="Preset shares of the synthetic stream.")
+@click.option("--vehicle-share", default=None,
+              help="Shares of synthetic vehicle types, e.g. van=0.3,bus=0.2; the types not named split "
+                   "the rest in the generator's proportions (car 0.62, van 0.16, truck 0.11, bus 0.11).")
 @click.option("--van-share", type=click.FloatRange(0, 1), default=None,
-              help="Share of vans among synthetic vehicles (default: the generator's 0.16).")
+              help="Shorthand for --vehicle-share van=X.")
 @click.option("--max-gap", type=click.IntRange(1), default=10, show_default=True, help="Frames between a pair's two.")
 @click.option("--time-limit-min", type=click.FloatRange(0), default=0.0, help="Stop (and export) after this long.")
 @click.option("--workers", type=click.IntRange(0), default=1, show_default=True, help="Data worker processes.")
@@ -116,7 +135,7 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
           crop_size: str, steps: int | None, epochs: float | None, batch: int, lr: float, device: str,
           val: tuple[Path, ...], val_every: int, val_frames: int, resume: bool, freeze: str,
           synth_ratio: float | None, mot_classes: str, id_classifier: bool, class_weight: str | None,
-          synth_presets: str, van_share: float | None, max_gap: int, time_limit_min: float, workers: int, threads: int,
+          synth_presets: str, vehicle_share: str | None, van_share: float | None, max_gap: int, time_limit_min: float, workers: int, threads: int,
           seed: int, log_every: int, ckpt_every: int, int8: bool) -> None:
     """Train a JDE model on pairs of frames (or fine-tune the COCO NanoDet: --init coco) and
     export it to a contract ONNX model (+ int8).
@@ -143,13 +162,11 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
     from export.train import TrainConfig, run_training
 
     names = tuple(c.strip() for c in classes.split(",") if c.strip()) if classes else DEFAULT_CLASSES
-    shares = None
-    if van_share is not None:  # vans take van_share; car, truck, bus keep their relative shares
-        from amot_cli.synth.world import VEHICLE_TYPES
-
-        rest = {c: VEHICLE_TYPES[c][2] for c in (4, 6, 9)}
-        k = (1 - van_share) / sum(rest.values())
-        shares = (rest[4] * k, van_share, rest[6] * k, rest[9] * k)
+    if van_share is not None:
+        if vehicle_share:
+            raise AmotError("give --vehicle-share or --van-share, not both")
+        vehicle_share = f"van={van_share}"
+    shares = _vehicle_shares(vehicle_share) if vehicle_share else None
     from amot_cli.synth.presets import PRESETS
 
     presets = _weights(synth_presets, tuple(PRESETS), "--synth-presets")
