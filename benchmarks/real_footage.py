@@ -4,7 +4,9 @@
     python benchmarks/real_footage.py --peers-python /tmp/peers-venv/bin/python   # + peers
 
 Per model, one detector pass over frames 1..300 (10 fps, 768x576) feeds, in lockstep, AMOT
-(the paper's defaults), the ``baseline`` preset, AMOT with C_uni form 2, and the peers'
+(the paper's defaults), the ``baseline`` preset, AMOT with C_uni form 2, AMOT with FairMOT's
+Kalman gate on stage 1 (``amot_gate``; the paper drops it), AMOT without AMC and without the
+gate (``amc_off_no_gate``: appearance alone plus MTC, what AMC has to rescue), and the peers'
 ``.npz`` (``peers_run.py``, same detections and embeddings). Scored on the 30 annotated frames
 (1, 11, ..., 291) of ``tests/fixtures/real/vtest`` (``benchmarks/real_data.py``):
 
@@ -123,7 +125,9 @@ def bench_model(model: Path, clip: Path, gt: MotTable, args: argparse.Namespace)
     detector = OnnxDetector(model, threads=args.threads)
     specs = [common.TrackerSpec("amot", TrackerConfig()),
              common.TrackerSpec("baseline", TrackerConfig.preset("baseline")),
-             common.TrackerSpec("amot_form2", TrackerConfig(cost_form=2))]
+             common.TrackerSpec("amot_form2", TrackerConfig(cost_form=2)),
+             common.TrackerSpec("amot_gate", TrackerConfig(motion_gate=True)),
+             common.TrackerSpec("amc_off_no_gate", TrackerConfig(amc=False))]
     seq = common.BenchSeq("real", "vtest", clip, gt, real_data.FRAMES, real_data.FPS)
     det_sink = DetectionSink(gt, TrackerConfig().high_thresh)
     with tempfile.TemporaryDirectory(prefix="amot-real-") as tmp:
