@@ -97,16 +97,18 @@ def test_fine_tune_tiny_nanodet_then_track(tmp_path: Path, freeze: str, capsys: 
     data, run = _synth(tmp_path), tmp_path / "run"
     weights = nanodet_like(tmp_path / "g", weight_std=0.05)
     assert run_amot(["train", "--init", "coco", "--weights", weights, "--classes", "pedestrian,car", "--data", data,
-                     "--out", run, "--steps", "24", "--batch", "2", "--input", "160x96", "--crop", "160x96",
+                     "--out", run, "--steps", "40", "--batch", "2", "--input", "160x96", "--crop", "160x96",
                      "--lr", "0.01", "--workers", "0", "--threads", "1", "--log-every", "8", "--val", data,
-                     "--val-every", "24", "--val-frames", "4", "--freeze", freeze]) == 0
+                     "--val-every", "40", "--val-frames", "4", "--freeze", freeze]) == 0
     out = capsys.readouterr().out
     assert "cls rows pedestrian <- person, car <- fresh" in out
     assert ("(1640 trained)" in out) == (freeze == "none")        # frozen: the two head convs only
     records = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
     steps = [r for r in records if "loss" in r]
-    assert [r["step"] for r in steps] == [8, 16, 24] and all(r["pos"] > 0 for r in steps)
-    assert steps[-1]["loss"] < steps[0]["loss"] and steps[-1]["qfl"] < steps[0]["qfl"]
+    assert [r["step"] for r in steps] == [8, 16, 24, 32, 40] and all(r["pos"] > 0 for r in steps)
+    # 8-step means of a tiny random net on tiny scenes are noisy (the frozen run's third window
+    # is above its first); over 40 steps both runs fall by a third or more
+    assert steps[-1]["loss"] < 0.75 * steps[0]["loss"] and steps[-1]["qfl"] < 0.75 * steps[0]["qfl"]
     val = [r for r in records if "val" in r][-1]["val"]
     assert "pedestrian" in val["ap50"] and set(val["reid"]) == {"1", "3"}
     card = (run / "MODEL_CARD.md").read_text()
