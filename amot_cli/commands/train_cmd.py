@@ -135,7 +135,8 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
           crop_size: str, steps: int | None, epochs: float | None, batch: int, lr: float, device: str,
           val: tuple[Path, ...], val_every: int, val_frames: int, resume: bool, freeze: str,
           synth_ratio: float | None, mot_classes: str, id_classifier: bool, class_weight: str | None,
-          synth_presets: str, vehicle_share: str | None, van_share: float | None, max_gap: int, time_limit_min: float, workers: int, threads: int,
+          synth_presets: str, vehicle_share: str | None, van_share: float | None, max_gap: int,
+          time_limit_min: float, workers: int, threads: int,
           seed: int, log_every: int, ckpt_every: int, int8: bool) -> None:
     """Train a JDE model on pairs of frames (or fine-tune the COCO NanoDet: --init coco) and
     export it to a contract ONNX model (+ int8).
