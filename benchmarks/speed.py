@@ -25,6 +25,8 @@ Writes benchmarks/results/speed.json and speed.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import json
 import statistics
 import sys
@@ -74,10 +76,11 @@ def network_alone_ms(detector: OnnxDetector, tensors: list) -> tuple[float, floa
 
 
 def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: bool, repeats: int,
-            threads: int | None) -> dict[str, Any]:
-    """Median FPS, stage ms and network-alone ms over ``repeats`` interleaved runs."""
+            threads: int | None, decode_threads: int | None = None) -> dict[str, Any]:
+    """Median FPS, stage ms and network-alone ms over ``repeats`` interleaved runs
+    (decode_threads: FFmpeg decoder threads, None: the source's default)."""
     detector = OnnxDetector(model, threads=threads, input_hw=input_hw)
-    src = open_video(video)
+    src = dataclasses.replace(open_video(video), decode_threads=decode_threads)
     tensors = [detector.preprocess(img)[0] for _, img in src.frames()]
     detector.run(tensors[0])                              # session warm-up
     runs, alone, alone_cpu, cpu, outputs = [], [], [], [], []
@@ -97,7 +100,8 @@ def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: boo
     net_ms = med(alone)
     stage_net = med(r["stage_ms"]["network"] for r in runs)
     return {"model": model.name, "source": detector.meta.source, "input_hw": list(input_hw),
-            "save_video": save_video, "frames": runs[0]["frames"], "repeats": repeats,
+            "save_video": save_video, "decode_threads": src.video_decode_threads(),
+            "frames": runs[0]["frames"], "repeats": repeats,
             "fps_end_to_end": round(fps, 2),
             "fps_all_runs": [r["fps_end_to_end"] for r in runs],
             "network_alone_ms": round(net_ms, 2), "network_alone_all_runs": [round(v, 2) for v in alone],
@@ -133,14 +137,14 @@ def render(payload: dict[str, Any]) -> str:
               f"{payload['rows'][0]['frames']} frames); tracker `preset(\"amot\")`; median of {payload['rows'][0]['repeats']} runs; "
               f"onnxruntime threads {payload['threads'] or 'default'}, BLAS threads "
               f"{payload['machine']['blas_threads_env']['OPENBLAS_NUM_THREADS'] or 'default'}.", ""]
-    headers = ["model", "input (WxH)", "video out", "FPS", "network alone FPS", "ratio",
+    headers = ["model", "input (WxH)", "video out", "decode threads", "FPS", "network alone FPS", "ratio",
                "ratio in run", "CPU ms/frame", "network alone CPU ms", *STAGES,
                *[f"assoc:{s}" for s in STEPS]]
     body = []
     nan = float("nan")
     for r in payload["rows"]:
         body.append([r["model"], f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
-                     f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', nan):.1f}",
+                     str(r.get("decode_threads", "–")), f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', nan):.1f}",
                      f"{r.get('ratio', nan):.2f}", f"{r.get('ratio_in_run', nan):.2f}",
                      f"{r.get('cpu_ms_per_frame', nan):.1f}", f"{r.get('network_alone_cpu_ms', nan):.1f}",
                      *[f"{r['stage_ms'][s]:.1f}" if s in r["stage_ms"] else "–" for s in STAGES],
@@ -183,6 +187,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     ap.add_argument("--no-video-runs", action="store_true", help="skip the runs with video output")
+    ap.add_argument("--decode-threads", type=int, nargs="+", default=[None],
+                    help="FFmpeg decoder threads to compare (0: FFmpeg's choice; default: amot's)")
     ap.add_argument("--data-dir", default=str(common.DEFAULT_DATA_DIR))
     ap.add_argument("--out", default=str(common.RESULTS_DIR))
     common.add_blas_arg(ap)
@@ -197,9 +203,11 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for model in map(Path, args.models):
         for hw in sizes:
-            for save in (False,) if args.no_video_runs else (False, True):
-                r = measure(model, hw, video, save, args.repeats, args.threads)
-                print(f"  {model.name} {hw[1]}x{hw[0]} video={save}: {r['fps_end_to_end']} FPS, network "
+            for save, dec in itertools.product((False,) if args.no_video_runs else (False, True),
+                                               args.decode_threads):
+                r = measure(model, hw, video, save, args.repeats, args.threads, dec)
+                print(f"  {model.name} {hw[1]}x{hw[0]} video={save} decode threads "
+                      f"{r['decode_threads']}: {r['fps_end_to_end']} FPS, network "
                       f"alone {r['fps_network_alone']} FPS, ratio {r['ratio']} (in run "
                       f"{r['ratio_in_run']}), stages {r['stage_ms']}", file=sys.stderr)
                 rows.append(r)

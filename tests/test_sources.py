@@ -1,6 +1,7 @@
 """Frame sources: videos, image folders, MOTChallenge/VisDrone sequences, discovery, damage."""
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -60,6 +61,18 @@ def test_video_source_and_frames(video: Path) -> None:
     assert [n for n, _ in frames] == list(range(1, 31))
     img = frames[0][1]
     assert img.dtype == np.uint8 and img.shape == (H, W, 3)
+
+
+def test_decoder_threads_do_not_change_frames(video: Path) -> None:
+    src = open_source(video)
+    assert src.video_decode_threads() == 1                    # 160x96: one FFmpeg thread
+    big = dataclasses.replace(src, size=(3840, 2160))
+    assert big.video_decode_threads() == 0                    # above 1080p: FFmpeg's choice
+    assert dataclasses.replace(src, decode_threads=3).video_decode_threads() == 3
+    one = [f for _, f in src.frames()]
+    auto = [f for _, f in dataclasses.replace(src, decode_threads=0).frames()]
+    assert len(one) == len(auto) == 30
+    assert all(np.array_equal(a, b) for a, b in zip(one, auto))
 
 
 def test_stride_and_max_frames_numbering(video: Path, tmp_path: Path) -> None:

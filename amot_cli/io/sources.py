@@ -48,6 +48,11 @@ IMAGE_EXTS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp
 VIDEO_EXTS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".ts",
                         ".mts", ".m2ts", ".wmv", ".flv", ".3gp", ".ogv", ".h264", ".264", ".hevc"})
 FRAME_COUNT_TOLERANCE = 2  # a video may end this many frames short of CAP_PROP_FRAME_COUNT
+#: videos up to this many pixels a frame are decoded on one FFmpeg thread: the reader runs
+#: ahead of the network (which is the bottleneck), so frame threading only adds CPU time that
+#: the network's threads need (about 1 ms a 1280x720 H.264 frame, ``benchmarks/speed.py
+#: --decode-threads``); larger frames keep FFmpeg's own choice, so that decoding keeps up
+ONE_THREAD_DECODE_PIXELS = 1920 * 1088
 
 
 class FrameReadError(AmotError):
@@ -124,6 +129,9 @@ class FrameSource:
     gt_path: Path | None = None
     gt_format: str | None = None  # "mot" | "visdrone" | None
     images: tuple[Path, ...] = ()
+    #: FFmpeg decoder threads of a video (0: FFmpeg's choice); None: 1 up to
+    #: ``ONE_THREAD_DECODE_PIXELS`` a frame, else 0. Decoded frames are the same either way.
+    decode_threads: int | None = None
 
     live: ClassVar[bool] = False    # a live stream (amot_cli.io.streams): no end to wait for
     read_ahead: ClassVar[int] = 6   # frames the pipeline may decode ahead of the tracker
@@ -188,9 +196,18 @@ class FrameSource:
             yield frame_no, image
             yielded += 1
 
+    def video_decode_threads(self) -> int:
+        """FFmpeg decoder threads this video is opened with (0: FFmpeg's choice)."""
+        if self.decode_threads is not None:
+            return max(0, int(self.decode_threads))
+        w, h = self.size or (0, 0)
+        return 1 if 0 < w * h <= ONE_THREAD_DECODE_PIXELS else 0
+
     def _video_frames(self, max_frames: int | None, stride: int
                       ) -> Iterator[tuple[int, NDArray[np.uint8]]]:
-        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
+        threads = self.video_decode_threads()
+        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG,
+                               [cv2.CAP_PROP_N_THREADS, threads] if threads else [])
         try:
             if not cap.isOpened():
                 raise FrameReadError(self.name, 1, f"{self.path}: cannot open the video")

@@ -123,12 +123,10 @@ def cells_of_blocks(blocks: NDArray[np.intp], map_hw: tuple[int, int]) -> NDArra
     h, w = map_hw
     nw = -(-w // BLOCK)
     by, bx = np.divmod(np.asarray(blocks, np.intp), nw)
-    off = np.arange(BLOCK)
-    ys = (by[:, None, None] * BLOCK + off[None, :, None])
-    xs = (bx[:, None, None] * BLOCK + off[None, None, :])
-    inside = (ys < h) & (xs < w)
-    ys, xs = np.broadcast_arrays(ys, xs)
-    return np.sort((ys * w + xs)[inside])
+    dy, dx = np.divmod(np.arange(BLOCK * BLOCK), BLOCK)
+    ys = by[:, None] * BLOCK + dy
+    xs = bx[:, None] * BLOCK + dx
+    return np.sort((ys * w + xs)[(ys < h) & (xs < w)])
 
 
 def frame_summary(reid: ReidFrame, basis_dp: NDArray[np.float32] | None = None) -> MapSummary:
@@ -217,14 +215,16 @@ def candidate_cells(q: NDArray[np.float32], x: NDArray[np.float32], s: MapSummar
     thr = (lower - MARGIN * qn).astype(np.float32)
     keep = ub >= thr[:, None]
     budget = FALLBACK_FRACTION * nb
-    bad = np.flatnonzero(keep.sum(axis=1) > budget)
+    kept = np.count_nonzero(keep, axis=1)
+    bad = np.flatnonzero(kept > budget)
     if bad.size and nb > TOP_BLOCKS:                     # a second, better lower bound
         top = np.argpartition(-ub[bad], TOP_BLOCKS - 1, axis=1)[:, :TOP_BLOCKS]
         cells2 = _block_seed_cells(top, s.map_hw)
         lower2 = np.einsum("md,dms->ms", q[bad], x[:, cells2]).max(axis=1)
         thr[bad] = np.maximum(thr[bad], (lower2 - MARGIN * qn[bad]).astype(np.float32))
         keep[bad] = ub[bad] >= thr[bad, None]
-    ok = np.isfinite(thr) & (keep.sum(axis=1) <= budget)
+        kept[bad] = np.count_nonzero(keep[bad], axis=1)
+    ok = np.isfinite(thr) & (kept <= budget)
     rows = np.flatnonzero(ok)
     if rows.size == 0:
         return None
