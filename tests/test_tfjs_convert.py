@@ -74,7 +74,7 @@ def test_depthwise_same_pool_resize_concat_split(tmp_path: Path) -> None:
     up = g.node("up", "ResizeBilinear", [pool, g.const("size", np.array([6, 6]))],
                 align_corners={"b": False}, half_pixel_centers={"b": True})
     cat = g.node("cat", "ConcatV2", [up, d, g.const("axis", np.array(3))])
-    split = g.node("split", "SplitV", [cat, g.const("sizes", np.array([1, 3])), g.const("dim", np.array(3))])
+    g.node("split", "SplitV", [cat, g.const("sizes", np.array([1, 3])), g.const("dim", np.array(3))])
     sig = g.node("sig", "Sigmoid", ["split"])
     graph = load_tfjs(g.save(tmp_path, [sig, "split:1"]))
     x = rng.normal(size=(1, 2, 6, 6)).astype(np.float32)

@@ -94,7 +94,7 @@ def _draw_pedestrian(img, poly, colour, marking) -> None:
 def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[np.float64],
                upright: NDArray[np.bool_], keep: NDArray[np.bool_]) -> NDArray[np.uint8]:
     """Render the (H, W, 3) BGR frame for camera matrix ``m`` (2x3 world->image)."""
-    cfg, tr, rng = scene.cfg, scene.traffic, scene.rng
+    tr, rng = scene.traffic, scene.rng
     w, h = scene.size
     img = cv2.warpAffine(scene.ground, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     zoom = float(np.hypot(m[0, 0], m[1, 0]))

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from amot_cli.synth.presets import SceneConfig
 from amot_cli.synth.traffic import Traffic
-from amot_cli.synth.world import MARKINGS_BGR, PEDESTRIAN, build_roads, paint_ground, place_occluders
+from amot_cli.synth.world import PEDESTRIAN, build_roads, paint_ground, place_occluders
 
 
 @dataclass
@@ -64,7 +64,7 @@ class SyntheticScene:
     def _parking_lots(self) -> NDArray[np.float64]:
         """VisDrone-style ignored regions: parking lots beside roads, world px (x1 y1 x2 y2)."""
         lots = []
-        ppm, ww, wh = self.cfg.px_per_m, *self.world_wh
+        ppm, ww = self.cfg.px_per_m, self.world_wh[0]
         for _ in range(self.cfg.num_ignore_regions):
             c, n = self.roads.h_roads[int(self.rng.integers(len(self.roads.h_roads)))]
             y1 = c + self.roads.half_width(n) + self.roads.sidewalk_px + 2 * ppm
