@@ -51,7 +51,7 @@ FRAME_COUNT_TOLERANCE = 2  # a video may end this many frames short of CAP_PROP_
 #: videos up to this many pixels a frame are decoded on one FFmpeg thread: the reader runs
 #: ahead of the network (which is the bottleneck), so frame threading only adds CPU time that
 #: the network's threads need. Measured on 1280x720 H.264 (2 cores): decoding alone, about
-#: 1 ms less CPU a frame; inside ``amot track`` with the COCO default, 13-17 ms less process
+#: 1 ms less CPU a frame; inside ``amot track`` with the COCO default, 13-16 ms less process
 #: CPU a frame and +2 FPS (``benchmarks/speed.py --decode-threads 0 1``). Larger frames keep
 #: FFmpeg's own choice so that decoding keeps up (a guess, not measured here).
 ONE_THREAD_DECODE_PIXELS = 1920 * 1088
