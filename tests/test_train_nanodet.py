@@ -107,7 +107,8 @@ def test_fine_tune_tiny_nanodet_then_track(tmp_path: Path, freeze: str, capsys: 
     steps = [r for r in records if "loss" in r]
     assert [r["step"] for r in steps] == [8, 16, 24, 32, 40] and all(r["pos"] > 0 for r in steps)
     # 8-step means of a tiny random net on tiny scenes are noisy (the frozen run's third window
-    # is above its first); over 40 steps both runs fall by a third or more
+    # is above its first); over 40 steps both runs fell by more than a third here (31.4 -> 20.0
+    # frozen, 29.9 -> 12.7 not), so a quarter is asked
     assert steps[-1]["loss"] < 0.75 * steps[0]["loss"] and steps[-1]["qfl"] < 0.75 * steps[0]["qfl"]
     val = [r for r in records if "val" in r][-1]["val"]
     assert "pedestrian" in val["ap50"] and set(val["reid"]) == {"1", "3"}
