@@ -116,7 +116,7 @@ class JdeArch:
 
         weights = torch.tensor([cfg.class_weights.get(c, 1.0) for c in cfg.classes]) if cfg.class_weights else None
         return PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau,
-                        class_weights=weights)
+                        class_weights=weights, other_class_weight=cfg.other_class_weight)
 
     def initialise(self, cfg, model: nn.Module, echo: Callable[[str], None]) -> bool:
         return initialise(cfg, model, echo)
@@ -145,7 +145,9 @@ class JdeArch:
         return export_onnx(model, path, self.meta(cfg, model, source)).summary()
 
     def describe(self, cfg) -> list[str]:
-        return [f"- losses: detection (focal, L1 wh/reg) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
+        other = f", other classes' objects x{cfg.other_class_weight:g} as heatmap negatives" \
+            if cfg.other_class_weight != 1 else ""
+        return [f"- losses: detection (focal{other}, L1 wh/reg) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
                 f"directions) + InfoNCE among the batch's objects{' + identity classifier' if cfg.id_classifier else ''}"]
 
 

@@ -9,18 +9,36 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 
-def focal_loss(logits: Tensor, gt: Tensor, weight: Tensor | None = None) -> Tensor:
+def focal_loss(logits: Tensor, gt: Tensor, weight: Tensor | None = None,
+               neg_boost: Tensor | None = None) -> Tensor:
     """Penalty-reduced pixel-wise focal loss (alpha 2, beta 4); logits, gt: (B, C, H, W);
-    weight: broadcastable to them (0 = a cell or class that is not supervised), or None."""
+    weight: broadcastable to them (0 = a cell or class that is not supervised), or None;
+    neg_boost: (B, C, H, W) extra factor on the negative term only (see ``other_class_boost``)."""
     pred = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
     pos = gt.eq(1).float()
     neg_w = torch.pow(1 - gt, 4)
+    if neg_boost is not None:
+        neg_w = neg_w * neg_boost
     if weight is not None:
         pos, neg_w = pos * weight, neg_w * weight
     pos_loss = (torch.log(pred) * torch.pow(1 - pred, 2) * pos).sum()
     neg_loss = (torch.log(1 - pred) * torch.pow(pred, 2) * neg_w * (1 - gt.eq(1).float())).sum()
     num_pos = (gt.eq(1).float() * (weight > 0).float()).sum() if weight is not None else pos.sum()
     return -(pos_loss + neg_loss) / num_pos.clamp(min=1.0)
+
+
+def other_class_boost(gt: Tensor, factor: float) -> Tensor:
+    """(B, C, H, W) heatmap targets -> the factor on each channel's negative loss: 1 + (factor - 1)
+    x the largest target of the *other* channels at that cell. So a van channel that fires on a
+    car's centre pays ``factor`` times the usual penalty there (and on the car's Gaussian, less
+    towards its rim), while the background keeps 1: the classes' look-alikes become the
+    hard negatives of the class heatmaps."""
+    if gt.shape[1] < 2:
+        return torch.ones_like(gt)
+    top2 = gt.topk(2, dim=1).values
+    first, second = top2[:, :1], top2[:, 1:2]
+    others = torch.where(gt >= first, second, first)
+    return 1 + (factor - 1) * others
 
 
 def gather(feat: Tensor, ind: Tensor) -> Tensor:
@@ -111,14 +129,16 @@ class PairLoss(nn.Module):
     id = whole-map cross-entropy (A -> B and B -> A, mean) + InfoNCE among the batch's objects
     (+ FairMOT's identity classifier cross-entropy when ``classifier``). The detection and id
     totals are balanced by FairMOT's learnt task uncertainties. class_weights (C,): per-class
-    weight of the heatmap loss. positive_fraction: central share of a box whose cells are the
-    whole-map targets.
+    weight of the heatmap loss. other_class_weight: factor on a class channel's negative loss
+    on other classes' objects (1 = FairMOT's loss; ``other_class_boost``). positive_fraction:
+    central share of a box whose cells are the whole-map targets.
     """
 
     def __init__(self, reid_dim: int, num_ids: int, classifier: bool = False, tau: float = 0.07,
                  wh_weight: float = 0.1, class_weights: Tensor | None = None,
-                 positive_fraction: float = 0.5) -> None:
+                 positive_fraction: float = 0.5, other_class_weight: float = 1.0) -> None:
         super().__init__()
+        self.other_class_weight = other_class_weight
         self.classifier = nn.Linear(reid_dim, num_ids) if classifier else None
         self.emb_scale = math.sqrt(2) * math.log(max(num_ids - 1, 2))
         self.s_det = nn.Parameter(torch.tensor(-1.85))
@@ -130,7 +150,8 @@ class PairLoss(nn.Module):
         weight = (1 - t["ignore"])[:, None] * t["hm_valid"][:, :, None, None]
         if self.class_weights.numel():
             weight = weight * self.class_weights[None, :, None, None]
-        hm = focal_loss(out["hm"], t["hm"], weight)
+        boost = other_class_boost(t["hm"], self.other_class_weight) if self.other_class_weight != 1 else None
+        hm = focal_loss(out["hm"], t["hm"], weight, boost)
         wh = masked_l1(out["wh"], t["ind"], t["mask"], t["wh"])
         reg = masked_l1(out["reg"], t["ind"], t["mask"], t["reg"])
         det = hm + self.wh_weight * wh + reg

@@ -59,6 +59,7 @@ class TrainConfig:
     num_ids: int = 20000
     tau: float = 0.07
     class_weights: dict[str, float] = field(default_factory=dict)
+    other_class_weight: float = 1.0         # heatmap negatives on other classes' objects (1 = FairMOT)
     max_gap: int = 10
     val: list[Path] = field(default_factory=list)
     val_every: int = 500

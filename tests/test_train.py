@@ -14,7 +14,8 @@ from amot_cli.metrics.reid import ReidAccumulator, boxes_to_cells  # noqa: E402
 from export.data import draw_gaussian, gaussian_radius  # noqa: E402
 from export.datasets import LabelledFrame  # noqa: E402
 from export.jde_small import DEFAULT_CLASSES, JDESmall  # noqa: E402
-from export.losses import PairLoss, central_cells, focal_loss, gather, info_nce, whole_map_loss  # noqa: E402
+from export.losses import (PairLoss, central_cells, focal_loss, gather, info_nce, other_class_boost,  # noqa: E402
+                           whole_map_loss)
 from export.pairs import PairSampler, SamplerConfig  # noqa: E402
 
 
@@ -109,6 +110,23 @@ def test_focal_loss_and_gather_hand_values() -> None:
     assert float(focal_loss(logits, gt, w)) == pytest.approx(-0.75 * math.log(0.5), rel=1e-5)
     feat = torch.arange(8.0).view(1, 2, 2, 2)
     np.testing.assert_allclose(gather(feat, torch.tensor([[3, 0]])).numpy(), [[[3, 7], [0, 4]]])
+
+
+def test_other_class_boost_hand_values() -> None:
+    # 2 classes, 3 cells: a car centre (car 1), the rim of its Gaussian (car 0.5), background
+    gt = torch.tensor([[[[1.0, 0.5, 0.0]], [[0.0, 0.0, 0.0]]]])
+    boost = other_class_boost(gt, 3.0)
+    # the car channel never pays extra on its own object; the van channel pays 1 + 2 x 1 at the
+    # centre and 1 + 2 x 0.5 on the rim; background keeps 1
+    np.testing.assert_allclose(boost.numpy()[0, :, 0], [[1, 1, 1], [3, 2, 1]])
+    # the van channel at p = 0.5 everywhere: 3 negative cells, (1-gt)^4 = 1 each, boosted 3, 2, 1;
+    # the car channel: its positive and 2 negatives (rim (1-0.5)^4, background 1); one positive
+    logits = torch.zeros_like(gt)
+    q = -0.25 * math.log(0.5)
+    expect = q * (1 + 0.5 ** 4 + 1) + q * (3 + 2 + 1)
+    assert float(focal_loss(logits, gt, None, boost)) == pytest.approx(expect, rel=1e-5)
+    assert float(focal_loss(logits, gt, None, other_class_boost(gt, 1.0))) == pytest.approx(
+        float(focal_loss(logits, gt)), rel=1e-6)
 
 
 def test_whole_map_and_info_nce_hand_values() -> None:
