@@ -20,10 +20,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``a-short.mp4`` (8 frames) and ``b-long.mp4`` (48 frames): the signal comes during b."""
+    """``a-short.mp4`` (8 frames) and ``b-long.mp4`` (160 frames): the signal comes during b,
+    long enough that b is still being tracked when the signal arrives (48 frames failed once)."""
     root = tmp_path_factory.mktemp("sig")
     short = write_sequences(root / "s", 1, 8, seed=2, preset="easy", size=(256, 160), video=True)[0]
-    long = write_sequences(root / "l", 1, 48, seed=3, preset="easy", size=(256, 160), video=True)[0]
+    long = write_sequences(root / "l", 1, 160, seed=3, preset="easy", size=(256, 160), video=True)[0]
     (root / "batch").mkdir()
     shutil.copy(root / "s" / f"{short.name}.mp4", root / "batch" / "a-short.mp4")
     shutil.copy(root / "l" / f"{long.name}.mp4", root / "batch" / "b-long.mp4")
