@@ -21,7 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``a-short.mp4`` (8 frames) and ``b-long.mp4`` (160 frames): the signal comes during b,
-    long enough that b is still being tracked when the signal arrives (48 frames failed once)."""
+    long enough that b is still being tracked when the signal arrives (with 48 frames the
+    test failed once; the cause was not captured, a finished b is the likely one)."""
     root = tmp_path_factory.mktemp("sig")
     short = write_sequences(root / "s", 1, 8, seed=2, preset="easy", size=(256, 160), video=True)[0]
     long = write_sequences(root / "l", 1, 160, seed=3, preset="easy", size=(256, 160), video=True)[0]
