@@ -87,14 +87,24 @@ def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
         for _ in range(frames):
             f = scene.next_frame()
             ok, buf = cv2.imencode(".jpg", f.image_bgr, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_q])
-            yield cv2.imdecode(buf, cv2.IMREAD_COLOR), f, cfg.min_visibility
+            yield cv2.imdecode(buf, cv2.IMREAD_COLOR), f, cfg.min_visibility, k
+
+
+def distinct_objects(frames) -> dict[str, int]:
+    """Class name -> how many different objects (sequence, id) are evaluated at least once. The
+    frames of one object are strongly correlated, so an AP over few distinct objects is noisy."""
+    seen: set[tuple[int, int, int]] = set()
+    for _, f, min_vis, k in frames:
+        ok = f.visibility >= min_vis
+        seen.update(zip([k] * int(ok.sum()), f.ids[ok].tolist(), f.classes[ok].tolist()))
+    return {VISDRONE_NAME[c]: n for c, n in sorted(Counter(c for _, _, c in seen).items())}
 
 
 def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=0.05)
     acc, causes = APAccumulator(), Counter()
     net_ms = []
-    for image, f, min_vis in frames:
+    for image, f, min_vis, _ in frames:
         tensor, lb = det.preprocess(image)
         t0 = time.perf_counter()
         out = det.run(tensor)
@@ -132,7 +142,8 @@ def main() -> int:
     rows = [evaluate(m, frames, args.threads, hw) for m in args.model]
     result = {"date": dt.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
               "command": "python " + " ".join(sys.argv), "preset": args.preset, "seed": args.seed,
-              "num_seqs": args.num_seqs, "frames_per_seq": args.frames, "results": rows}
+              "num_seqs": args.num_seqs, "frames_per_seq": args.frames,
+              "distinct_objects": distinct_objects(frames), "results": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     classes = sorted({c for r in rows for c in r["ap50"]})
@@ -146,6 +157,8 @@ def main() -> int:
         lines.append(f"| {label[r['model']]} | {r['input_hw'][0]}x{r['input_hw'][1]} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes)
                      + f" | {r['ap50_vehicles_mean']:.3f} | {r['net_ms_median']:.1f} |")
+    lines.append("| distinct objects | | " + " | ".join(str(result["distinct_objects"].get(c, 0)) for c in classes)
+                 + " | | |")
     lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, and "
               "false positives by cause", "",
               "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " |",
