@@ -47,8 +47,11 @@ def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
     """One frame's detections above ``min_score`` against its ground truth, VOC matching per
     class (score order, IoU >= 0.5, each object once; difficult objects neither count nor
     are missed). Returns counts keyed (class id, outcome): "tp", "gt" (non-difficult
-    objects), or a ``FP_CAUSES`` cause of a false positive. det_xyxy (N, 4), det_scores (N,),
-    det_classes (N,), gt_xyxy (M, 4) px, gt_classes (M,), gt_difficult (M,) bool."""
+    objects), a ``FP_CAUSES`` cause of a false positive, or "other class, also own": the
+    "other class" false positives whose object was also found as its own class (a second
+    peak of the wrong class, rather than the object called the wrong class).
+    det_xyxy (N, 4), det_scores (N,), det_classes (N,), gt_xyxy (M, 4) px, gt_classes (M,),
+    gt_difficult (M,) bool."""
     out: Counter = Counter()
     gt_classes, gt_difficult = np.asarray(gt_classes), np.asarray(gt_difficult, bool)
     for c in gt_classes[~gt_difficult]:
@@ -58,6 +61,7 @@ def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
     iou = iou_xyxy(np.asarray(det_xyxy).reshape(-1, 4)[keep], np.asarray(gt_xyxy).reshape(-1, 4)) \
         if len(gt_classes) else np.zeros((len(keep), 0))
     found = np.zeros(len(gt_classes), bool)
+    wrong_class_on: list[tuple[int, int]] = []   # (detected class, object index)
     for row, k in enumerate(keep):
         c = int(det_classes[k])
         same = gt_classes == c
@@ -72,11 +76,15 @@ def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
             cause = "duplicate"
         elif (~same & (iou[row] >= 0.5)).any():
             cause = "other class"
+            wrong_class_on.append((c, int(np.argmax(np.where(~same, iou[row], -1.0)))))
         elif (iou[row] >= 0.1).any():
             cause = "partial box"
         else:
             cause = "background"
         out[(c, cause)] += 1
+    for c, j in wrong_class_on:
+        if found[j]:
+            out[(c, "other class, also own")] += 1
     return out
 
 
@@ -117,7 +125,8 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
                                             f.visibility < min_vis))
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
-                                  **{k: causes[(c, k)] for k in FP_CAUSES}}
+                                  **{k: causes[(c, k)] for k in FP_CAUSES},
+                                  "other class, also own": causes[(c, "other class, also own")]}
                for c in sorted({c for c, _ in causes})}
     veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
     return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
@@ -161,12 +170,14 @@ def main() -> int:
                  + " | | |")
     lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, and "
               "false positives by cause", "",
-              "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " |",
-              "|---" * (4 + len(FP_CAUSES)) + "|"]
+              "(\"of which also own\": the other-class false positives whose object was also found as its "
+              "own class, i.e. a second peak of the wrong class)", "",
+              "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " | of which also own |",
+              "|---" * (5 + len(FP_CAUSES)) + "|"]
     for r in rows:
         for name, v in r["at_high_thresh"].items():
             lines.append(f"| {label[r['model']]} | {name} | {v['gt']} | {v['recall']:.3f} | "
-                         + " | ".join(str(v[k]) for k in FP_CAUSES) + " |")
+                         + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v.get('other class, also own', 0)} |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

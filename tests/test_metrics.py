@@ -199,16 +199,21 @@ def test_false_positive_causes_hand_checked() -> None:
     dets = np.array([
         [0, 0, 40, 20],        # car on car 0: tp
         [1, 0, 41, 20],        # car on car 0 again: duplicate
-        [0, 0, 40, 20],        # van on car 0: other class
+        [0, 0, 40, 20],        # van on car 0: other class (car 0 is also found as a car)
         [100, 0, 120, 20],     # car, IoU 0.5 with car 1 -> tp (>= 0.5)
         [300, 0, 340, 20],     # car on nothing: background
         [200, 0, 240, 20],     # van on the difficult van: neither tp nor fp
         [110, 0, 150, 20],     # car, IoU 0.6 with car 1 (already found) -> duplicate
         [125, 0, 165, 20],     # van, IoU 0.23 with car 1 only: partial box
         [0, 0, 40, 20],        # car below the score threshold: ignored
+        [200, 0, 240, 20],     # car on the (difficult) van: other class; the van is also found as a van
     ], float)
-    scores = np.array([0.9, 0.8, 0.7, 0.95, 0.6, 0.9, 0.5, 0.45, 0.3])
-    cls = np.array([car, car, van, car, car, van, car, van, car])
+    scores = np.array([0.9, 0.8, 0.7, 0.95, 0.6, 0.9, 0.5, 0.45, 0.3, 0.42])
+    cls = np.array([car, car, van, car, car, van, car, van, car, car])
     out = false_positive_causes(dets, scores, cls, gt, gt_cls, difficult, min_score=0.4)
     assert dict(out) == {(car, "gt"): 2, (car, "tp"): 2, (car, "duplicate"): 2, (car, "background"): 1,
-                         (van, "other class"): 1, (van, "partial box"): 1}
+                         (van, "other class"): 1, (van, "partial box"): 1, (van, "other class, also own"): 1,
+                         (car, "other class"): 1, (car, "other class, also own"): 1}
+    # the same van peak on car 0 when no car detection is above the threshold: not "also own"
+    out = false_positive_causes(dets[2:3], scores[2:3], cls[2:3], gt, gt_cls, difficult, min_score=0.4)
+    assert dict(out) == {(car, "gt"): 2, (van, "other class"): 1}
