@@ -116,7 +116,9 @@ class JdeArch:
 
         weights = torch.tensor([cfg.class_weights.get(c, 1.0) for c in cfg.classes]) if cfg.class_weights else None
         return PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau,
-                        class_weights=weights, other_class_weight=cfg.other_class_weight)
+                        class_weights=weights, other_class_weight=cfg.other_class_weight,
+                        other_class_group=torch.tensor([c in cfg.other_class_among for c in cfg.classes])
+                        if cfg.other_class_among else None)
 
     def initialise(self, cfg, model: nn.Module, echo: Callable[[str], None]) -> bool:
         return initialise(cfg, model, echo)
@@ -145,7 +147,8 @@ class JdeArch:
         return export_onnx(model, path, self.meta(cfg, model, source)).summary()
 
     def describe(self, cfg) -> list[str]:
-        other = f", other classes' objects x{cfg.other_class_weight:g} as heatmap negatives" \
+        among = f" among {', '.join(cfg.other_class_among)}" if cfg.other_class_among else ""
+        other = f", other classes' objects x{cfg.other_class_weight:g} as heatmap negatives{among}" \
             if cfg.other_class_weight != 1 else ""
         return [f"- losses: detection (focal{other}, L1 wh/reg) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
                 f"directions) + InfoNCE among the batch's objects{' + identity classifier' if cfg.id_classifier else ''}"]

@@ -27,18 +27,22 @@ def focal_loss(logits: Tensor, gt: Tensor, weight: Tensor | None = None,
     return -(pos_loss + neg_loss) / num_pos.clamp(min=1.0)
 
 
-def other_class_boost(gt: Tensor, factor: float) -> Tensor:
+def other_class_boost(gt: Tensor, factor: float, group: Tensor | None = None) -> Tensor:
     """(B, C, H, W) heatmap targets -> the factor on each channel's negative loss: 1 + (factor - 1)
     x the largest target of the *other* channels at that cell. So a van channel that fires on a
     car's centre pays ``factor`` times the usual penalty there (and on the car's Gaussian, less
     towards its rim), while the background keeps 1: the classes' look-alikes become the
-    hard negatives of the class heatmaps."""
+    hard negatives of the class heatmaps. group (C,) bool: only these channels compete (the
+    others keep 1 and do not count as "other" either); None = all channels."""
+    if group is not None:
+        gt = gt * group.to(gt.dtype)[None, :, None, None]
     if gt.shape[1] < 2:
         return torch.ones_like(gt)
     top2 = gt.topk(2, dim=1).values
     first, second = top2[:, :1], top2[:, 1:2]
     others = torch.where(gt >= first, second, first)
-    return 1 + (factor - 1) * others
+    boost = 1 + (factor - 1) * others
+    return boost if group is None else torch.where(group[None, :, None, None], boost, torch.ones_like(boost))
 
 
 def gather(feat: Tensor, ind: Tensor) -> Tensor:
@@ -130,15 +134,19 @@ class PairLoss(nn.Module):
     (+ FairMOT's identity classifier cross-entropy when ``classifier``). The detection and id
     totals are balanced by FairMOT's learnt task uncertainties. class_weights (C,): per-class
     weight of the heatmap loss. other_class_weight: factor on a class channel's negative loss
-    on other classes' objects (1 = FairMOT's loss; ``other_class_boost``). positive_fraction:
+    on other classes' objects (1 = FairMOT's loss; ``other_class_boost``), among the channels
+    of other_class_group (C,) bool (None = all). positive_fraction:
     central share of a box whose cells are the whole-map targets.
     """
 
     def __init__(self, reid_dim: int, num_ids: int, classifier: bool = False, tau: float = 0.07,
                  wh_weight: float = 0.1, class_weights: Tensor | None = None,
-                 positive_fraction: float = 0.5, other_class_weight: float = 1.0) -> None:
+                 positive_fraction: float = 0.5, other_class_weight: float = 1.0,
+                 other_class_group: Tensor | None = None) -> None:
         super().__init__()
         self.other_class_weight = other_class_weight
+        self.register_buffer("other_class_group", other_class_group if other_class_group is not None
+                             else torch.ones(0, dtype=torch.bool))
         self.classifier = nn.Linear(reid_dim, num_ids) if classifier else None
         self.emb_scale = math.sqrt(2) * math.log(max(num_ids - 1, 2))
         self.s_det = nn.Parameter(torch.tensor(-1.85))
@@ -150,7 +158,8 @@ class PairLoss(nn.Module):
         weight = (1 - t["ignore"])[:, None] * t["hm_valid"][:, :, None, None]
         if self.class_weights.numel():
             weight = weight * self.class_weights[None, :, None, None]
-        boost = other_class_boost(t["hm"], self.other_class_weight) if self.other_class_weight != 1 else None
+        group = self.other_class_group if self.other_class_group.numel() else None
+        boost = other_class_boost(t["hm"], self.other_class_weight, group) if self.other_class_weight != 1 else None
         hm = focal_loss(out["hm"], t["hm"], weight, boost)
         wh = masked_l1(out["wh"], t["ind"], t["mask"], t["wh"])
         reg = masked_l1(out["reg"], t["ind"], t["mask"], t["reg"])

@@ -60,6 +60,7 @@ class TrainConfig:
     tau: float = 0.07
     class_weights: dict[str, float] = field(default_factory=dict)
     other_class_weight: float = 1.0         # heatmap negatives on other classes' objects (1 = FairMOT)
+    other_class_among: tuple[str, ...] = ()  # the classes that compete so; () = all
     max_gap: int = 10
     val: list[Path] = field(default_factory=list)
     val_every: int = 500

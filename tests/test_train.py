@@ -127,6 +127,12 @@ def test_other_class_boost_hand_values() -> None:
     assert float(focal_loss(logits, gt, None, boost)) == pytest.approx(expect, rel=1e-5)
     assert float(focal_loss(logits, gt, None, other_class_boost(gt, 1.0))) == pytest.approx(
         float(focal_loss(logits, gt)), rel=1e-6)
+    # a group: a third channel (pedestrian) outside it neither pays extra nor makes others pay
+    gt3 = torch.cat([gt, torch.tensor([[[[0.0, 0.0, 1.0]]]])], 1)
+    group = torch.tensor([True, True, False])
+    np.testing.assert_allclose(other_class_boost(gt3, 3.0, group).numpy()[0, :, 0],
+                               [[1, 1, 1], [3, 2, 1], [1, 1, 1]])
+    np.testing.assert_allclose(other_class_boost(gt3, 3.0).numpy()[0, :, 0], [[1, 1, 3], [3, 2, 3], [3, 2, 1]])
 
 
 def test_whole_map_and_info_nce_hand_values() -> None:

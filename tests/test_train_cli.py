@@ -23,7 +23,8 @@ def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
                      "--size", "320x192", "--seed", "3", "--quiet"]) == 0
     assert run_amot(["train", "--data", data, "--out", run, "--steps", "4", "--batch", "1", "--input", "160x96",
                      "--crop", "160x96", "--workers", "0", "--threads", "1", "--log-every", "2", "--val", data,
-                     "--val-every", "4", "--val-frames", "4", "--ckpt-every", "2"]) == 0
+                     "--val-every", "4", "--val-frames", "4", "--ckpt-every", "2",
+                     "--other-class-weight", "3", "--other-class-among", "car,van,truck,bus"]) == 0
     records = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
     steps = [r for r in records if "loss" in r]
     assert [r["step"] for r in steps] == [2, 4]
@@ -35,7 +36,8 @@ def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
     det = OnnxDetector(run / "model-int8.onnx", threads=1)
     assert det.meta.classes == ("pedestrian", "car", "van", "truck", "bus") and det.meta.input_hw == (96, 160)
     assert "init synth" in det.meta.source
-    assert "amot train --data" in (run / "MODEL_CARD.md").read_text()
+    card = (run / "MODEL_CARD.md").read_text()
+    assert "amot train --data" in card and "heatmap negatives among car, van, truck, bus" in card
     out = tmp_path / "tracks"
     assert run_amot(["track", data / "sequences", "-o", out, "--model", run / "model-int8.onnx",
                      "--no-save-video", "--quiet", "--threads", "1"]) == 0
@@ -50,6 +52,8 @@ def test_bad_options_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureF
     assert err.startswith("amot: error: ") and "not a VisDrone-MOT" in err and err.count("\n") == 1
     assert run_amot(["train", "--out", tmp_path / "r", "--epochs", "1"]) == 2
     assert "--epochs needs --data" in capsys.readouterr().err
+    assert run_amot(["train", "--out", tmp_path / "r", "--steps", "1", "--other-class-among", "car,boat"]) == 2
+    assert "--other-class-among: boat not among the classes" in capsys.readouterr().err
 
 
 HIDE_TORCH = """
