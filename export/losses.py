@@ -145,8 +145,9 @@ class PairLoss(nn.Module):
                  other_class_group: Tensor | None = None) -> None:
         super().__init__()
         self.other_class_weight = other_class_weight
+        # configuration, not learnt state: not saved, so checkpoints from before it still resume
         self.register_buffer("other_class_group", other_class_group if other_class_group is not None
-                             else torch.ones(0, dtype=torch.bool))
+                             else torch.ones(0, dtype=torch.bool), persistent=False)
         self.classifier = nn.Linear(reid_dim, num_ids) if classifier else None
         self.emb_scale = math.sqrt(2) * math.log(max(num_ids - 1, 2))
         self.s_det = nn.Parameter(torch.tensor(-1.85))

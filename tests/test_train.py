@@ -133,6 +133,9 @@ def test_other_class_boost_hand_values() -> None:
     np.testing.assert_allclose(other_class_boost(gt3, 3.0, group).numpy()[0, :, 0],
                                [[1, 1, 1], [3, 2, 1], [1, 1, 1]])
     np.testing.assert_allclose(other_class_boost(gt3, 3.0).numpy()[0, :, 0], [[1, 1, 3], [3, 2, 3], [3, 2, 1]])
+    # the group is configuration: a loss state saved without it (older checkpoints) still loads
+    old_state = PairLoss(8, 10).state_dict()
+    PairLoss(8, 10, other_class_weight=3.0, other_class_group=group).load_state_dict(old_state)
 
 
 def test_whole_map_and_info_nce_hand_values() -> None:
