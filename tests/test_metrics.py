@@ -217,3 +217,15 @@ def test_false_positive_causes_hand_checked() -> None:
     # the same van peak on car 0 when no car detection is above the threshold: not "also own"
     out = false_positive_causes(dets[2:3], scores[2:3], cls[2:3], gt, gt_cls, difficult, min_score=0.4)
     assert dict(out) == {(car, "gt"): 2, (van, "other class"): 1}
+
+
+def test_inside_regions_is_the_tracking_evaluations_ignore_rule() -> None:
+    from amot_cli.metrics.reid import inside_regions
+
+    region = np.array([[0, 0, 10, 10]], float)
+    boxes = np.array([[5, 0, 10, 10],     # half inside: 0.5 >= 0.5 -> ignored
+                      [6, 0, 10, 10],     # 40 % inside -> kept
+                      [2, 2, 4, 4],       # wholly inside -> ignored
+                      [20, 20, 5, 5]], float)  # outside -> kept
+    np.testing.assert_array_equal(inside_regions(boxes, region), [True, False, True, False])
+    assert inside_regions(boxes, np.zeros((0, 4))).tolist() == [False] * 4

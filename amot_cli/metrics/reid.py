@@ -104,6 +104,17 @@ class EvalFrame:
     ignore_xywh: NDArray[np.float64]
 
 
+def inside_regions(boxes_xywh: NDArray[np.floating], regions_xywh: NDArray[np.floating]) -> NDArray[np.bool_]:
+    """(N,) True where a box (N, 4) px is >= 50 % inside one of the regions (K, 4) px, the
+    tracking evaluation's ignored-region rule (``amot_cli.metrics.preprocess``)."""
+    from amot_cli.metrics.preprocess import IGNORE_COVERAGE
+    from amot_cli.metrics.seqdata import box_ioa
+
+    if not len(boxes_xywh) or not len(regions_xywh):
+        return np.zeros(len(boxes_xywh), bool)
+    return box_ioa(np.asarray(boxes_xywh, np.float64), np.asarray(regions_xywh, np.float64)).max(1) >= IGNORE_COVERAGE
+
+
 class ModelEvaluator:
     """AP50 per class and the ReID measures of one model. ``run(tensor (1, 3, H, W)) ->
     outputs`` is the network (contract outputs, NumPy); ``meta`` its :class:`ModelMeta`.
@@ -125,15 +136,15 @@ class ModelEvaluator:
             out = self.run(tensor)
             dets, frame = family(self.meta).decode(out, self.meta, lb, f.image_bgr.shape[:2], min_score=0.05)
             boxes = dets.boxes_xyxy
-            keep = np.ones(len(boxes), bool)
-            if len(f.ignore_xywh) and len(boxes):
-                c = (boxes[:, :2] + boxes[:, 2:]) / 2
-                g = np.asarray(f.ignore_xywh, np.float64)
-                keep = ~((c[:, None, 0] >= g[None, :, 0]) & (c[:, None, 0] <= g[None, :, 0] + g[None, :, 2])
-                         & (c[:, None, 1] >= g[None, :, 1]) & (c[:, None, 1] <= g[None, :, 1] + g[None, :, 3])).any(1)
             gt = np.asarray(f.boxes_xywh, np.float64).reshape(-1, 4)
-            self.ap.add(boxes[keep], dets.scores[keep], dets.classes[keep], np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]],
-                        f.classes, ~np.asarray(f.visible, bool))
+            # the tracking evaluation's rule (``visdrone``): ground truth and detections >= 50 %
+            # inside an ignored region count neither way
+            regions = np.asarray(f.ignore_xywh, np.float64).reshape(-1, 4)
+            keep = ~inside_regions(np.c_[boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], regions)
+            gt_keep = ~inside_regions(gt, regions)
+            self.ap.add(boxes[keep], dets.scores[keep], dets.classes[keep],
+                        np.c_[gt[gt_keep, :2], gt[gt_keep, :2] + gt[gt_keep, 2:]],
+                        np.asarray(f.classes)[gt_keep], ~np.asarray(f.visible, bool)[gt_keep])
             vis = np.asarray(f.visible, bool)
             # the decoder's unit map (it normalises the ``id`` output in place), as the tracker sees it
             id_map = frame.reid_map_dhw.reshape(-1, *frame.map_hw) if frame is not None else out["id"][0]
