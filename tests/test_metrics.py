@@ -220,7 +220,7 @@ def test_false_positive_causes_hand_checked() -> None:
 
 
 def test_inside_regions_is_the_tracking_evaluations_ignore_rule() -> None:
-    from amot_cli.metrics.reid import inside_regions
+    from amot_cli.metrics.preprocess import boxes_inside_regions as inside_regions
 
     region = np.array([[0, 0, 10, 10]], float)
     boxes = np.array([[5, 0, 10, 10],     # half inside: 0.5 >= 0.5 -> ignored

@@ -87,6 +87,15 @@ def _mot17(gt: MotTable, pred: MotTable, gt_source: str, pred_source: str
     return gt.select(gt_keep), pred.select(~remove)
 
 
+def boxes_inside_regions(boxes_xywh: NDArray[np.floating], regions_xywh: NDArray[np.floating]) -> NDArray[np.bool_]:
+    """(N,) True where a box (N, 4) xywh px is >= 50 % inside one of the regions (K, 4) xywh px:
+    the ``visdrone`` ignored-region rule, for one frame."""
+    if not len(boxes_xywh) or not len(regions_xywh):
+        return np.zeros(len(boxes_xywh), bool)
+    return box_ioa(np.asarray(boxes_xywh, np.float64), np.asarray(regions_xywh, np.float64)).max(axis=1) \
+        >= IGNORE_COVERAGE
+
+
 def inside_ignored(table: MotTable, regions: MotTable) -> NDArray[np.bool_]:
     """(N,) True where a box is >= 50 % inside one ignored region of the same frame."""
     out = np.zeros(len(table), bool)
@@ -99,8 +108,7 @@ def inside_ignored(table: MotTable, regions: MotTable) -> NDArray[np.bool_]:
         rows = row_order[row_starts[t]:row_starts[t + 1]]
         regs = reg_order[reg_starts[t]:reg_starts[t + 1]]
         if rows.size:
-            coverage = box_ioa(table.boxes_xywh[rows], regions.boxes_xywh[regs])
-            out[rows] = coverage.max(axis=1) >= IGNORE_COVERAGE
+            out[rows] = boxes_inside_regions(table.boxes_xywh[rows], regions.boxes_xywh[regs])
     return out
 
 

@@ -104,17 +104,6 @@ class EvalFrame:
     ignore_xywh: NDArray[np.float64]
 
 
-def inside_regions(boxes_xywh: NDArray[np.floating], regions_xywh: NDArray[np.floating]) -> NDArray[np.bool_]:
-    """(N,) True where a box (N, 4) px is >= 50 % inside one of the regions (K, 4) px, the
-    tracking evaluation's ignored-region rule (``amot_cli.metrics.preprocess``)."""
-    from amot_cli.metrics.preprocess import IGNORE_COVERAGE
-    from amot_cli.metrics.seqdata import box_ioa
-
-    if not len(boxes_xywh) or not len(regions_xywh):
-        return np.zeros(len(boxes_xywh), bool)
-    return box_ioa(np.asarray(boxes_xywh, np.float64), np.asarray(regions_xywh, np.float64)).max(1) >= IGNORE_COVERAGE
-
-
 class ModelEvaluator:
     """AP50 per class and the ReID measures of one model. ``run(tensor (1, 3, H, W)) ->
     outputs`` is the network (contract outputs, NumPy); ``meta`` its :class:`ModelMeta`.
@@ -130,6 +119,7 @@ class ModelEvaluator:
         """frames: iterable of :class:`EvalFrame`."""
         from amot_cli.detect.heads import family
         from amot_cli.detect.preprocess import preprocess
+        from amot_cli.metrics.preprocess import boxes_inside_regions
 
         for f in frames:
             tensor, lb = preprocess(f.image_bgr, self.meta)
@@ -140,8 +130,8 @@ class ModelEvaluator:
             # the tracking evaluation's rule (``visdrone``): ground truth and detections >= 50 %
             # inside an ignored region count neither way
             regions = np.asarray(f.ignore_xywh, np.float64).reshape(-1, 4)
-            keep = ~inside_regions(np.c_[boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], regions)
-            gt_keep = ~inside_regions(gt, regions)
+            keep = ~boxes_inside_regions(np.c_[boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], regions)
+            gt_keep = ~boxes_inside_regions(gt, regions)
             self.ap.add(boxes[keep], dets.scores[keep], dets.classes[keep],
                         np.c_[gt[gt_keep, :2], gt[gt_keep, :2] + gt[gt_keep, 2:]],
                         np.asarray(f.classes)[gt_keep], ~np.asarray(f.visible, bool)[gt_keep])
