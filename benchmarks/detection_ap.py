@@ -5,7 +5,8 @@
 
 The sequences are exactly those of ``amot synth OUT --preset uav --num-seqs 10 --seed 1000``
 (rendered in memory, JPEG round-trip included). Writes ``benchmarks/results/detection_ap.json``
-and ``.md``. Ground truth too hidden to evaluate (flag 0) is "difficult" (VOC rule).
+and ``.md``. Ground truth too hidden to evaluate (flag 0) is "difficult" (VOC rule); objects and
+detections >= 50 % inside an ignored region are left out (the tracking evaluation's rule).
 
 A second table takes the detections the tracker acts on (score > 0.4, its ``high_thresh``):
 per class the recall there and each false positive's cause (``false_positive_causes``) --
@@ -30,6 +31,7 @@ import numpy as np
 from amot_cli.detect.model_meta import VISDRONE_NAME
 from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size
 from amot_cli.metrics.detection import APAccumulator, iou_xyxy
+from amot_cli.metrics.preprocess import boxes_inside_regions
 from amot_cli.synth import SyntheticScene, get_preset
 from amot_cli.synth.writer import sequence_seed
 
@@ -103,7 +105,7 @@ def distinct_objects(frames) -> dict[str, int]:
     frames of one object are strongly correlated, so an AP over few distinct objects is noisy."""
     seen: set[tuple[int, int, int]] = set()
     for _, f, min_vis, k in frames:
-        ok = f.visibility >= min_vis
+        ok = (f.visibility >= min_vis) & ~boxes_inside_regions(f.boxes_xywh, f.ignore_xywh.reshape(-1, 4))
         seen.update(zip([k] * int(ok.sum()), f.ids[ok].tolist(), f.classes[ok].tolist()))
     return {VISDRONE_NAME[c]: n for c, n in sorted(Counter(c for _, _, c in seen).items())}
 
@@ -118,11 +120,17 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         out = det.run(tensor)
         net_ms.append((time.perf_counter() - t0) * 1000)
         d, _ = det.decode(out, lb, image.shape[:2])
-        gt = f.boxes_xywh.astype(np.float64)
-        gt_xyxy = np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]]
-        acc.add(d.boxes_xyxy, d.scores, d.classes, gt_xyxy, f.classes, f.visibility < min_vis)
-        causes.update(false_positive_causes(d.boxes_xyxy, d.scores, d.classes, gt_xyxy, f.classes,
-                                            f.visibility < min_vis))
+        # ignored regions (``hard``'s parking lots): objects and detections >= 50 % inside count
+        # neither way, the tracking evaluation's rule
+        regions = f.ignore_xywh.astype(np.float64).reshape(-1, 4)
+        box = d.boxes_xyxy
+        k = ~boxes_inside_regions(np.c_[box[:, :2], box[:, 2:] - box[:, :2]], regions)
+        gt = f.boxes_xywh.astype(np.float64).reshape(-1, 4)
+        g = ~boxes_inside_regions(gt, regions)
+        gt_xyxy = np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]]
+        hidden = (f.visibility < min_vis)[g]
+        acc.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
+        causes.update(false_positive_causes(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
                                   **{k: causes[(c, k)] for k in FP_CAUSES},
