@@ -33,9 +33,22 @@ def amot(*args: object) -> list[str]:
     return [sys.executable, "-c", "from amot_cli.cli import main; main()", *map(str, args)]
 
 
+def finish(proc: subprocess.Popen, timeout: float) -> tuple[int | None, str, str]:
+    """Wait for ``proc``; past ``timeout`` kill it and return rc None, with what it had written, so
+    one stuck phase fails its own test with its stderr (not the whole scenario with a traceback)."""
+    try:
+        out, err = proc.communicate(timeout=timeout)
+        return proc.returncode, out, err
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        return None, out, f"(killed: still running after {timeout:.0f} s)\n{err}"
+
+
 def run(cmd: list[str], timeout: float = 240) -> dict:
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    return {"rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr}
+    rc, out, err = finish(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
+                          timeout)
+    return {"rc": rc, "stdout": out, "stderr": err}
 
 
 KILL_DELAY_S = 2.0   # between the partial video appearing and the SIGKILL
@@ -97,8 +110,8 @@ def kill_phase(work: Path, vis: Path, node_tmp: Path, common: list) -> dict:
         if partial.is_file():    # still encoding: kill it mid-sequence
             killed = int(partial.parent.parent.name.split("-", 1)[0])  # <pid>-slow-XXXX
             os.kill(killed, signal.SIGKILL)
-    out, err = proc.communicate(timeout=240)
-    return {"rc": proc.returncode, "stdout": out, "stderr": err, "killed_pid": killed}
+    rc, out, err = finish(proc, 300)
+    return {"rc": rc, "stdout": out, "stderr": err, "killed_pid": killed}
 
 
 def term_phase(work: Path, vis: Path, common: list) -> dict:
@@ -115,11 +128,11 @@ def term_phase(work: Path, vis: Path, common: list) -> dict:
 
     seen = wait_until(finished, 60)
     proc.send_signal(signal.SIGTERM)
-    stdout, stderr = proc.communicate(timeout=120)
+    rc, stdout, stderr = finish(proc, 120)
     listing = sorted(p.name for p in out.iterdir())
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else None
     resumed = run(amot(*args, "--resume"))
-    return {"rc": proc.returncode, "stdout": stdout, "stderr": stderr, "seen": seen, "listing": listing,
+    return {"rc": rc, "stdout": stdout, "stderr": stderr, "seen": seen, "listing": listing,
             "summary": summary, "resume": resumed}
 
 

@@ -77,7 +77,7 @@ def report(inputs: Path) -> dict:
                     "network namespace, so that no test traffic leaves loopback")
     script = f"ip link set lo up && exec {sys.executable} {REPO / 'tests' / 'ray_scenario.py'} " \
              f"{inputs} {inputs / 'toy.onnx'}"
-    proc = subprocess.run(NAMESPACE + ["bash", "-c", script], capture_output=True, text=True, timeout=900,
+    proc = subprocess.run(NAMESPACE + ["bash", "-c", script], capture_output=True, text=True, timeout=1200,
                           env=_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     data = json.loads((inputs / "report.json").read_text())
