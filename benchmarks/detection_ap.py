@@ -31,7 +31,7 @@ import numpy as np
 from amot_cli.detect.model_meta import VISDRONE_NAME
 from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size
 from amot_cli.metrics.detection import APAccumulator, iou_xyxy
-from amot_cli.metrics.preprocess import boxes_inside_regions
+from amot_cli.metrics.preprocess import boxes_inside_regions, kept_outside_regions
 from amot_cli.synth import SyntheticScene, get_preset
 from amot_cli.synth.writer import sequence_seed
 
@@ -122,11 +122,9 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         d, _ = det.decode(out, lb, image.shape[:2])
         # ignored regions (``hard``'s parking lots): objects and detections >= 50 % inside count
         # neither way, the tracking evaluation's rule
-        regions = f.ignore_xywh.astype(np.float64).reshape(-1, 4)
         box = d.boxes_xyxy
-        k = ~boxes_inside_regions(np.c_[box[:, :2], box[:, 2:] - box[:, :2]], regions)
         gt = f.boxes_xywh.astype(np.float64).reshape(-1, 4)
-        g = ~boxes_inside_regions(gt, regions)
+        k, g = kept_outside_regions(box, gt, f.ignore_xywh)
         gt_xyxy = np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]]
         hidden = (f.visibility < min_vis)[g]
         acc.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
@@ -185,7 +183,7 @@ def main() -> int:
     for r in rows:
         for name, v in r["at_high_thresh"].items():
             lines.append(f"| {label[r['model']]} | {name} | {v['gt']} | {v['recall']:.3f} | "
-                         + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v.get('other class, also own', 0)} |")
+                         + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v['other class, also own']} |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

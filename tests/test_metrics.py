@@ -229,3 +229,10 @@ def test_inside_regions_is_the_tracking_evaluations_ignore_rule() -> None:
                       [20, 20, 5, 5]], float)  # outside -> kept
     np.testing.assert_array_equal(inside_regions(boxes, region), [True, False, True, False])
     assert inside_regions(boxes, np.zeros((0, 4))).tolist() == [False] * 4
+    # the same rule for a detection AP: detections come as xyxy, ground truth as xywh
+    from amot_cli.metrics.preprocess import kept_outside_regions
+
+    det_xyxy = np.c_[boxes[:, :2], boxes[:, :2] + boxes[:, 2:]]
+    det_keep, gt_keep = kept_outside_regions(det_xyxy, boxes, region)
+    assert det_keep.tolist() == gt_keep.tolist() == [False, True, False, True]
+    assert kept_outside_regions(np.zeros((0, 4)), boxes, np.zeros((0, 4)))[1].tolist() == [True] * 4

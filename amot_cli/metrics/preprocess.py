@@ -96,6 +96,17 @@ def boxes_inside_regions(boxes_xywh: NDArray[np.floating], regions_xywh: NDArray
         >= IGNORE_COVERAGE
 
 
+def kept_outside_regions(det_xyxy: NDArray[np.floating], gt_xywh: NDArray[np.floating],
+                         regions_xywh: NDArray[np.floating]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """One frame's (detections kept (N,), ground truth kept (M,)) for a detection AP: those not
+    >= 50 % inside an ignored region (``boxes_inside_regions``). det_xyxy (N, 4) px, gt_xywh
+    (M, 4) px, regions_xywh (K, 4) px."""
+    det = np.asarray(det_xyxy, np.float64).reshape(-1, 4)
+    regions = np.asarray(regions_xywh, np.float64).reshape(-1, 4)
+    return (~boxes_inside_regions(np.c_[det[:, :2], det[:, 2:] - det[:, :2]], regions),
+            ~boxes_inside_regions(np.asarray(gt_xywh, np.float64).reshape(-1, 4), regions))
+
+
 def inside_ignored(table: MotTable, regions: MotTable) -> NDArray[np.bool_]:
     """(N,) True where a box is >= 50 % inside one ignored region of the same frame."""
     out = np.zeros(len(table), bool)

@@ -119,7 +119,7 @@ class ModelEvaluator:
         """frames: iterable of :class:`EvalFrame`."""
         from amot_cli.detect.heads import family
         from amot_cli.detect.preprocess import preprocess
-        from amot_cli.metrics.preprocess import boxes_inside_regions
+        from amot_cli.metrics.preprocess import kept_outside_regions
 
         for f in frames:
             tensor, lb = preprocess(f.image_bgr, self.meta)
@@ -129,9 +129,7 @@ class ModelEvaluator:
             gt = np.asarray(f.boxes_xywh, np.float64).reshape(-1, 4)
             # the tracking evaluation's rule (``visdrone``): ground truth and detections >= 50 %
             # inside an ignored region count neither way
-            regions = np.asarray(f.ignore_xywh, np.float64).reshape(-1, 4)
-            keep = ~boxes_inside_regions(np.c_[boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], regions)
-            gt_keep = ~boxes_inside_regions(gt, regions)
+            keep, gt_keep = kept_outside_regions(boxes, gt, f.ignore_xywh)
             self.ap.add(boxes[keep], dets.scores[keep], dets.classes[keep],
                         np.c_[gt[gt_keep, :2], gt[gt_keep, :2] + gt[gt_keep, 2:]],
                         np.asarray(f.classes)[gt_keep], ~np.asarray(f.visible, bool)[gt_keep])
