@@ -118,7 +118,7 @@ class JdeArch:
         return PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau,
                         class_weights=weights, other_class_weight=cfg.other_class_weight,
                         other_class_group=torch.tensor([c in cfg.other_class_among for c in cfg.classes])
-                        if cfg.other_class_among else None)
+                        if cfg.other_class_among else None, box_iou_weight=cfg.box_iou_weight)
 
     def initialise(self, cfg, model: nn.Module, echo: Callable[[str], None]) -> bool:
         return initialise(cfg, model, echo)
@@ -150,7 +150,8 @@ class JdeArch:
         among = f" among {', '.join(cfg.other_class_among)}" if cfg.other_class_among else ""
         other = f", other classes' objects x{cfg.other_class_weight:g} as heatmap negatives{among}" \
             if cfg.other_class_weight != 1 else ""
-        return [f"- losses: detection (focal{other}, L1 wh/reg) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
+        box = f" + GIoU x{cfg.box_iou_weight:g} on the centre box" if cfg.box_iou_weight else ""
+        return [f"- losses: detection (focal{other}, L1 wh/reg{box}) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
                 f"directions) + InfoNCE among the batch's objects{' + identity classifier' if cfg.id_classifier else ''}"]
 
 

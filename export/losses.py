@@ -1,5 +1,6 @@
 """FairMOT's training losses: CenterNet focal loss on ``hm``, L1 on ``wh``/``reg`` at object
-centres, identity cross-entropy on the ReID embedding, and uncertainty-weighted task balance."""
+centres (optionally with a GIoU term on the same boxes), identity cross-entropy on the ReID
+embedding, and uncertainty-weighted task balance; plus the pair losses AMC needs (``PairLoss``)."""
 from __future__ import annotations
 
 import math
@@ -7,6 +8,8 @@ import math
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
+
+from export.gfl_loss import aligned_iou_giou
 
 
 def focal_loss(logits: Tensor, gt: Tensor, weight: Tensor | None = None,
@@ -56,6 +59,26 @@ def masked_l1(pred_map: Tensor, ind: Tensor, mask: Tensor, target: Tensor) -> Te
     pred = gather(pred_map, ind)
     m = mask.unsqueeze(2).expand_as(pred)
     return F.l1_loss(pred * m, target * m, reduction="sum") / (m.sum() + 1e-4)
+
+
+def centre_box_giou_loss(pred_wh: Tensor, pred_reg: Tensor, target_wh: Tensor, target_reg: Tensor,
+                         mask: Tensor) -> Tensor:
+    """Mean over the objects of 1 - GIoU between the box predicted at each object's centre cell
+    and its target box (Rezatofighi et al. 2019). Boxes are centre = the cell + offset, size =
+    (w, h), all in feature cells, and the cell is shared, so only the offsets enter.
+
+    pred_wh, target_wh (B, K, 2) w, h in cells; pred_reg, target_reg (B, K, 2) x, y offsets of
+    the centre in its cell; mask (B, K), 1 for a real object. Unlike the L1 on ``wh``, the loss
+    does not grow with the box: a 2-cell miss on a 4-cell pedestrian costs what a 10-cell miss
+    on a 20-cell bus does. A negative predicted size counts as 0."""
+    m = mask > 0
+    if not m.any():
+        return pred_wh.sum() * 0.0
+    def xyxy(wh: Tensor, reg: Tensor) -> Tensor:
+        half = wh[m].clamp(min=0) / 2
+        return torch.cat([reg[m] - half, reg[m] + half], 1)
+    _, giou = aligned_iou_giou(xyxy(pred_wh, pred_reg), xyxy(target_wh, target_reg))
+    return (1 - giou).mean()
 
 
 class JDELoss(nn.Module):
@@ -136,15 +159,17 @@ class PairLoss(nn.Module):
     weight of the heatmap loss. other_class_weight: factor on a class channel's negative loss
     on other classes' objects (1 = FairMOT's loss; ``other_class_boost``), among the channels
     of other_class_group (C,) bool (None = all). positive_fraction:
-    central share of a box whose cells are the whole-map targets.
+    central share of a box whose cells are the whole-map targets. box_iou_weight: weight of
+    ``centre_box_giou_loss`` beside FairMOT's L1 terms (0 = FairMOT's detection loss; the
+    term is logged either way).
     """
 
     def __init__(self, reid_dim: int, num_ids: int, classifier: bool = False, tau: float = 0.07,
                  wh_weight: float = 0.1, class_weights: Tensor | None = None,
                  positive_fraction: float = 0.5, other_class_weight: float = 1.0,
-                 other_class_group: Tensor | None = None) -> None:
+                 other_class_group: Tensor | None = None, box_iou_weight: float = 0.0) -> None:
         super().__init__()
-        self.other_class_weight = other_class_weight
+        self.other_class_weight, self.box_iou_weight = other_class_weight, box_iou_weight
         # configuration, not learnt state: not saved, so checkpoints from before it still resume
         self.register_buffer("other_class_group", other_class_group if other_class_group is not None
                              else torch.ones(0, dtype=torch.bool), persistent=False)
@@ -164,7 +189,9 @@ class PairLoss(nn.Module):
         hm = focal_loss(out["hm"], t["hm"], weight, boost)
         wh = masked_l1(out["wh"], t["ind"], t["mask"], t["wh"])
         reg = masked_l1(out["reg"], t["ind"], t["mask"], t["reg"])
-        det = hm + self.wh_weight * wh + reg
+        giou = centre_box_giou_loss(gather(out["wh"], t["ind"]), gather(out["reg"], t["ind"]), t["wh"], t["reg"],
+                                    t["mask"])
+        det = hm + self.wh_weight * wh + reg + self.box_iou_weight * giou
         emb_map = F.normalize(out["id"], dim=1)
         b, d, h, w = emb_map.shape
         flat = emb_map.view(b, d, h * w)
@@ -195,4 +222,4 @@ class PairLoss(nn.Module):
             idl = idl + cls
         total = 0.5 * (torch.exp(-self.s_det) * det + torch.exp(-self.s_id) * idl + self.s_det + self.s_id)
         return total, {k: float(v.detach()) for k, v in (("loss", total), ("hm", hm), ("wh", wh), ("reg", reg),
-                                                          ("wholemap", wm), ("nce", nce), ("idcls", cls))}
+                                                          ("giou", giou), ("wholemap", wm), ("nce", nce), ("idcls", cls))}

@@ -14,7 +14,7 @@ from amot_cli.metrics.reid import ReidAccumulator, boxes_to_cells  # noqa: E402
 from export.data import draw_gaussian, gaussian_radius  # noqa: E402
 from export.datasets import LabelledFrame  # noqa: E402
 from export.jde_small import DEFAULT_CLASSES, JDESmall  # noqa: E402
-from export.losses import (PairLoss, central_cells, focal_loss, gather, info_nce, other_class_boost,  # noqa: E402
+from export.losses import (PairLoss, central_cells, centre_box_giou_loss, focal_loss, gather, info_nce, other_class_boost,  # noqa: E402
                            whole_map_loss)
 from export.pairs import PairSampler, SamplerConfig  # noqa: E402
 
@@ -110,6 +110,28 @@ def test_focal_loss_and_gather_hand_values() -> None:
     assert float(focal_loss(logits, gt, w)) == pytest.approx(-0.75 * math.log(0.5), rel=1e-5)
     feat = torch.arange(8.0).view(1, 2, 2, 2)
     np.testing.assert_allclose(gather(feat, torch.tensor([[3, 0]])).numpy(), [[[3, 7], [0, 4]]])
+
+
+def test_centre_box_giou_loss_hand_values() -> None:
+    # object 1: predicted 2x2 at the cell centre against a 2x4 target with the same centre:
+    # inter 4, union 8, the hull is the target -> GIoU 0.5, loss 0.5
+    # object 2: predicted 2x2 one cell left of a 2x2 target: inter 2, union 6, hull 3x2 = 6 ->
+    # GIoU 1/3, loss 2/3; object 3 is padding (mask 0) and counts for nothing
+    pred_wh = torch.tensor([[[2.0, 2.0], [2.0, 2.0], [9.0, 9.0]]])
+    pred_reg = torch.tensor([[[0.5, 0.5], [0.0, 0.0], [0.0, 0.0]]])
+    target_wh = torch.tensor([[[2.0, 4.0], [2.0, 2.0], [1.0, 1.0]]])
+    target_reg = torch.tensor([[[0.5, 0.5], [1.0, 0.0], [0.0, 0.0]]])
+    mask = torch.tensor([[1.0, 1.0, 0.0]])
+    loss = centre_box_giou_loss(pred_wh, pred_reg, target_wh, target_reg, mask)
+    assert float(loss) == pytest.approx((0.5 + 2 / 3) / 2, rel=1e-5)
+    # disjoint boxes: 1x1 at x 0 and 1x1 at x 2 -> IoU 0, hull 3 x 1, union 2 -> GIoU -1/3
+    far = centre_box_giou_loss(torch.ones(1, 1, 2), torch.zeros(1, 1, 2), torch.ones(1, 1, 2),
+                               torch.tensor([[[2.0, 0.0]]]), torch.ones(1, 1))
+    assert float(far) == pytest.approx(4 / 3, rel=1e-5)
+    # scale-free: the same relative error on a box 10 x larger costs the same
+    big = centre_box_giou_loss(pred_wh * 10, pred_reg * 10, target_wh * 10, target_reg * 10, mask)
+    assert float(big) == pytest.approx(float(loss), rel=1e-5)
+    assert float(centre_box_giou_loss(pred_wh, pred_reg, target_wh, target_reg, torch.zeros(1, 3))) == 0.0
 
 
 def test_other_class_boost_hand_values() -> None:
@@ -209,7 +231,12 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
     cfg = SamplerConfig(input_hw=(64, 112), crop_hw=(64, 112), scale_range=(1.0, 1.0), flip_prob=0.0)
     batch = {k: torch.from_numpy(v) for k, v in PairSampler([_TwoFrames(a, b)], DEFAULT_CLASSES, cfg).batch(1).items()}
     model = JDESmall(len(DEFAULT_CLASSES), reid_dim=32, widths=(8, 16, 16, 32, 32), neck=16)  # a small twin
-    crit = PairLoss(32, 100, classifier=True)
+    with torch.no_grad():  # the GIoU term: logged at weight 0, added x weight to the detection total
+        out0 = model(batch["images"])
+        (fairmot, p0), (boxed, p2) = PairLoss(32, 100)(out0, batch), PairLoss(32, 100, box_iou_weight=2.0)(out0, batch)
+    assert p0["giou"] == pytest.approx(p2["giou"]) and p0["giou"] > 0
+    assert float(boxed - fairmot) == pytest.approx(0.5 * math.exp(1.85) * 2 * p0["giou"], rel=1e-4)
+    crit = PairLoss(32, 100, classifier=True, box_iou_weight=1.0)
     params = list(model.parameters()) + list(crit.parameters())
     moments = [torch.zeros_like(q) for q in params]
     threads = torch.get_num_threads()
@@ -232,6 +259,7 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
         torch.set_num_threads(threads)
     for k in ("loss", "hm", "wholemap", "nce", "idcls"):
         assert last[k] < 0.8 * first[k], k
+    assert last["giou"] < 0.9 * first["giou"]  # from 1 (boxes of size ~0 at start): slower
     out = JDESmall(len(DEFAULT_CLASSES)).eval()(torch.zeros(1, 3, 64, 96))
     assert {k: tuple(v.shape) for k, v in out.items()} == {
         "hm": (1, 5, 16, 24), "wh": (1, 2, 16, 24), "reg": (1, 2, 16, 24), "id": (1, 128, 16, 24)}

@@ -120,6 +120,9 @@ def _vehicle_shares(spec: str) -> tuple[float, float, float, float]:
                    "1 = FairMOT's focal loss.")
 @click.option("--other-class-among", default=None,
               help="Only these classes compete so, e.g. car,van,truck,bus (default: all).")
+@click.option("--box-iou-weight", type=click.FloatRange(0), default=0.0, show_default=True,
+              help="Weight of a GIoU loss on each object's box at its centre cell, beside FairMOT's L1 "
+                   "(0 = FairMOT's loss). Scale-free, so small objects' boxes count as much as large ones'.")
 @click.option("--synth-presets", default="uav=0.6,hard=0.25,easy=0.15", show_default=True,
               help="Preset shares of the synthetic stream.")
 @click.option("--vehicle-share", default=None,
@@ -140,7 +143,7 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
           crop_size: str, steps: int | None, epochs: float | None, batch: int, lr: float, device: str,
           val: tuple[Path, ...], val_every: int, val_frames: int, resume: bool, freeze: str,
           synth_ratio: float | None, mot_classes: str, id_classifier: bool, class_weight: str | None,
-          other_class_weight: float, other_class_among: str | None, synth_presets: str,
+          other_class_weight: float, other_class_among: str | None, box_iou_weight: float, synth_presets: str,
           vehicle_share: str | None, van_share: float | None, max_gap: int,
           time_limit_min: float, workers: int, threads: int,
           seed: int, log_every: int, ckpt_every: int, int8: bool) -> None:
@@ -189,7 +192,8 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
                       input_hw=_hw(input_size, "--input"), crop_hw=_hw(crop_size, "--crop"), steps=steps,
                       epochs=epochs, batch=batch, lr=lr, device=device, freeze=freeze, id_classifier=id_classifier,
                       class_weights=_weights(class_weight, names),
-                      other_class_weight=other_class_weight, other_class_among=among, max_gap=max_gap, val=list(val),
+                      other_class_weight=other_class_weight, other_class_among=among,
+                      box_iou_weight=box_iou_weight, max_gap=max_gap, val=list(val),
                       val_every=val_every, val_frames=val_frames, resume=resume, seed=seed, threads=threads,
                       workers=workers, log_every=log_every, ckpt_every=ckpt_every, time_limit_min=time_limit_min,
                       int8=int8, command=_command_line(click.get_current_context()))
