@@ -81,34 +81,6 @@ def centre_box_giou_loss(pred_wh: Tensor, pred_reg: Tensor, target_wh: Tensor, t
     return (1 - giou).mean()
 
 
-class JDELoss(nn.Module):
-    """Total loss with learnt task uncertainties (FairMOT: s_det = -1.85, s_id = -1.05 at start)."""
-
-    def __init__(self, reid_dim: int, num_ids: int, wh_weight: float = 0.1) -> None:
-        super().__init__()
-        self.classifier = nn.Linear(reid_dim, num_ids)
-        self.emb_scale = math.sqrt(2) * math.log(num_ids - 1)
-        self.s_det = nn.Parameter(torch.tensor(-1.85))
-        self.s_id = nn.Parameter(torch.tensor(-1.05))
-        self.wh_weight = wh_weight
-
-    def forward(self, out: dict[str, Tensor], t: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
-        hm = focal_loss(out["hm"], t["hm"])
-        wh = masked_l1(out["wh"], t["ind"], t["mask"], t["wh"])
-        reg = masked_l1(out["reg"], t["ind"], t["mask"], t["reg"])
-        det = hm + self.wh_weight * wh + reg
-        emb = gather(out["id"], t["ind"])
-        keep = (t["mask"] > 0) & (t["ids"] >= 0)
-        if keep.any():
-            logits = self.classifier(self.emb_scale * F.normalize(emb[keep], dim=1))
-            idl = F.cross_entropy(logits, t["ids"][keep])
-        else:
-            idl = out["id"].sum() * 0.0
-        total = 0.5 * (torch.exp(-self.s_det) * det + torch.exp(-self.s_id) * idl + self.s_det + self.s_id)
-        return total, {k: float(v.detach()) for k, v in
-                       (("loss", total), ("hm", hm), ("wh", wh), ("reg", reg), ("id", idl))}
-
-
 def central_cells(box_cells: Tensor, ind: Tensor, hw: tuple[int, int], fraction: float) -> Tensor:
     """(N, 4) boxes x1 y1 x2 y2 in feature cells and (N,) centre cells -> (N, H*W) bool: cells
     whose centre lies in the central ``fraction`` of the box (always the centre cell too)."""
