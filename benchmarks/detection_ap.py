@@ -9,9 +9,12 @@ and ``.md``. Ground truth too hidden to evaluate (flag 0) is "difficult" (VOC ru
 detections >= 50 % inside an ignored region are left out (the tracking evaluation's rule).
 
 A second table takes the detections the tracker acts on (score > 0.4, its ``high_thresh``):
-per class the recall there and each false positive's cause (``false_positive_causes``) --
+per class the recall there, each false positive's cause (``false_positive_causes``) --
 on an object of another class, a second box on an object already found, a partial box
-(IoU 0.1-0.5 with some object), or background.
+(IoU 0.1-0.5 with some object), or background -- and each missed object's: a box of its class
+with IoU >= 0.5 that scored at most 0.4, a box of another class above 0.4 with IoU >= 0.5, a box
+of its class above 0.4 with IoU >= 0.1 that was not matched to it (too loose, or a neighbour's),
+or no box.
 """
 from __future__ import annotations
 
@@ -42,6 +45,7 @@ from benchmarks.common import model_labels  # noqa: E402
 VEHICLES = (4, 5, 6, 9)
 HIGH = 0.4
 FP_CAUSES = ("other class", "duplicate", "partial box", "background")
+MISS_CAUSES = ("score below", "other class", "misplaced box", "no box")   # the first that applies
 
 
 def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
@@ -51,17 +55,22 @@ def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
     are missed). Returns counts keyed (class id, outcome): "tp", "gt" (non-difficult
     objects), a ``FP_CAUSES`` cause of a false positive, or "other class, also own": the
     "other class" false positives whose object was also found as its own class (a second
-    peak of the wrong class, rather than the object called the wrong class).
+    peak of the wrong class, rather than the object called the wrong class); and for each
+    non-difficult object left unmatched, "miss: " + the first ``MISS_CAUSES`` cause that
+    applies (the detections at or below ``min_score`` count only for "score below").
     det_xyxy (N, 4), det_scores (N,), det_classes (N,), gt_xyxy (M, 4) px, gt_classes (M,),
     gt_difficult (M,) bool."""
     out: Counter = Counter()
     gt_classes, gt_difficult = np.asarray(gt_classes), np.asarray(gt_difficult, bool)
     for c in gt_classes[~gt_difficult]:
         out[(int(c), "gt")] += 1
-    keep = np.flatnonzero(np.asarray(det_scores) > min_score)
-    keep = keep[np.argsort(-np.asarray(det_scores)[keep], kind="stable")]
-    iou = iou_xyxy(np.asarray(det_xyxy).reshape(-1, 4)[keep], np.asarray(gt_xyxy).reshape(-1, 4)) \
-        if len(gt_classes) else np.zeros((len(keep), 0))
+    det_scores, det_classes = np.asarray(det_scores), np.asarray(det_classes)
+    high = det_scores > min_score
+    keep = np.flatnonzero(high)
+    keep = keep[np.argsort(-det_scores[keep], kind="stable")]
+    iou_all = iou_xyxy(np.asarray(det_xyxy).reshape(-1, 4), np.asarray(gt_xyxy).reshape(-1, 4)) \
+        if len(gt_classes) else np.zeros((len(det_scores), 0))
+    iou = iou_all[keep]
     found = np.zeros(len(gt_classes), bool)
     wrong_class_on: list[tuple[int, int]] = []   # (detected class, object index)
     for row, k in enumerate(keep):
@@ -87,6 +96,13 @@ def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
     for c, j in wrong_class_on:
         if found[j]:
             out[(c, "other class, also own")] += 1
+    for j in np.flatnonzero(~found & ~gt_difficult):
+        c = int(gt_classes[j])
+        same, col = det_classes == c, iou_all[:, j]
+        applies = {"score below": (same & ~high & (col >= 0.5)).any(),
+                   "other class": (~same & high & (col >= 0.5)).any(),
+                   "misplaced box": (same & high & (col >= 0.1)).any(), "no box": True}
+        out[(c, "miss: " + next(k for k in MISS_CAUSES if applies[k]))] += 1
     return out
 
 
@@ -132,7 +148,8 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
                                   **{k: causes[(c, k)] for k in FP_CAUSES},
-                                  "other class, also own": causes[(c, "other class, also own")]}
+                                  "other class, also own": causes[(c, "other class, also own")],
+                                  "missed": {k: causes[(c, "miss: " + k)] for k in MISS_CAUSES}}
                for c in sorted({c for c, _ in causes})}
     veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
     return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
@@ -174,16 +191,20 @@ def main() -> int:
                      + f" | {r['ap50_vehicles_mean']:.3f} | {r['net_ms_median']:.1f} |")
     lines.append("| distinct objects | | " + " | ".join(str(result["distinct_objects"].get(c, 0)) for c in classes)
                  + " | | |")
-    lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, and "
-              "false positives by cause", "",
+    lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, "
+              "false positives by cause, and missed objects by cause", "",
               "(\"of which also own\": the other-class false positives whose object was also found as its "
-              "own class, i.e. a second peak of the wrong class)", "",
-              "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " | of which also own |",
-              "|---" * (5 + len(FP_CAUSES)) + "|"]
+              "own class, i.e. a second peak of the wrong class. A miss counts under the first cause that "
+              f"applies: a box of its class with IoU >= 0.5 scored at most {HIGH}; another class's box above "
+              f"{HIGH} with IoU >= 0.5; its class's box above {HIGH} with IoU >= 0.1, not matched to it; no box)", "",
+              "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " | of which also own | missed: "
+              + " | missed: ".join(MISS_CAUSES) + " |",
+              "|---" * (5 + len(FP_CAUSES) + len(MISS_CAUSES)) + "|"]
     for r in rows:
         for name, v in r["at_high_thresh"].items():
             lines.append(f"| {label[r['model']]} | {name} | {v['gt']} | {v['recall']:.3f} | "
-                         + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v['other class, also own']} |")
+                         + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v['other class, also own']} | "
+                         + " | ".join(str(v["missed"][k]) for k in MISS_CAUSES) + " |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

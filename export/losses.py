@@ -74,6 +74,7 @@ def centre_box_giou_loss(pred_wh: Tensor, pred_reg: Tensor, target_wh: Tensor, t
     m = mask > 0
     if not m.any():
         return pred_wh.sum() * 0.0
+
     def xyxy(wh: Tensor, reg: Tensor) -> Tensor:
         half = wh[m].clamp(min=0) / 2
         return torch.cat([reg[m] - half, reg[m] + half], 1)

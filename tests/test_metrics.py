@@ -215,8 +215,23 @@ def test_false_positive_causes_hand_checked() -> None:
                          (van, "other class"): 1, (van, "partial box"): 1, (van, "other class, also own"): 1,
                          (car, "other class"): 1, (car, "other class, also own"): 1}
     # the same van peak on car 0 when no car detection is above the threshold: not "also own"
+    # (then car 0 is missed as called a van, and car 1 has no box at all)
     out = false_positive_causes(dets[2:3], scores[2:3], cls[2:3], gt, gt_cls, difficult, min_score=0.4)
-    assert dict(out) == {(car, "gt"): 2, (van, "other class"): 1}
+    assert dict(out) == {(car, "gt"): 2, (van, "other class"): 1, (car, "miss: other class"): 1,
+                         (car, "miss: no box"): 1}
+    # each miss under the first cause that applies
+    gt4 = np.array([[0, 0, 40, 20], [100, 0, 140, 20], [200, 0, 240, 20], [300, 0, 340, 20]], float)
+    dets4 = np.array([
+        [0, 0, 40, 20],        # car on car A at 0.3: A missed, "score below"
+        [0, 0, 40, 20],        # a van on car A at 0.8 too: "score below" comes first
+        [100, 0, 140, 20],     # van on car B at 0.8: B missed, "other class"
+        [220, 0, 260, 20],     # car at 0.9 with IoU 0.33 on car C: C missed, "misplaced box"
+    ], float)                  # nothing near car D: "no box"
+    out = false_positive_causes(dets4, [0.3, 0.8, 0.8, 0.9], [car, van, van, car], gt4, [car] * 4, [False] * 4,
+                                min_score=0.4)
+    assert dict(out) == {(car, "gt"): 4, (van, "other class"): 2, (car, "partial box"): 1,
+                         (car, "miss: score below"): 1, (car, "miss: other class"): 1,
+                         (car, "miss: misplaced box"): 1, (car, "miss: no box"): 1}
 
 
 def test_inside_regions_is_the_tracking_evaluations_ignore_rule() -> None:
