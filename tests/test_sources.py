@@ -274,13 +274,25 @@ def test_non_ascii_paths(video: Path, tmp_path: Path) -> None:
     assert src.name == "клип" and next(iter(src.frames()))[0] == 1
 
 
-def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path, capfd) -> None:
+def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path, capfd, caplog) -> None:
     """A stop between starting the encoder and its first frame (e.g. Ctrl-C) leaves no file
     and no "No frames have been written" warning from imageio-ffmpeg on stderr."""
     from amot_cli.io.video_writer import H264Writer
+
+    import logging
 
     writer = H264Writer(tmp_path / "clip.mp4", 25.0)
     writer.open(64, 48)
     writer.abort()
     assert list(tmp_path.iterdir()) == []
     assert capfd.readouterr().err == ""
+    # also once the logger has warned before in this process (a long-lived batch worker): logging
+    # caches "warnings enabled" per logger, and assigning Logger.level does not clear that cache
+    # (pytest's log capture takes the records, so they are checked there rather than on stderr)
+    logging.getLogger("imageio_ffmpeg").warning("an earlier warning")
+    caplog.clear()
+    writer = H264Writer(tmp_path / "clip2.mp4", 25.0)
+    writer.open(64, 48)
+    writer.abort()
+    assert list(tmp_path.iterdir()) == []
+    assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []

@@ -75,7 +75,8 @@ class H264Writer:
         gen, self._gen = self._gen, None
         if gen is not None:
             log = logging.getLogger("imageio_ffmpeg")
-            level, log.level = log.level, logging.ERROR
+            level = log.level
+            log.setLevel(logging.ERROR)  # setLevel, not .level =: it clears the loggers' level cache
             try:
                 gen.close()
             except Exception:  # noqa: BLE001 - the partial file is removed either way
