@@ -95,8 +95,10 @@ def test_vehicle_shares_fix_the_named_types_and_split_the_rest() -> None:
 
 
 def test_jde_loss_options_are_refused_for_nanodet(tmp_path: Path, capsys) -> None:
-    for option in (["--box-iou-weight", "1"], ["--other-class-weight", "2"]):
+    for option in (["--box-iou-weight", "1"], ["--other-class-weight", "2"], ["--class-weight", "van=2"],
+                   ["--id-classifier"]):
         code = run_amot(["train", "--init", "coco", "--out", tmp_path / "r", "--steps", "1", *option])
         assert code == 2
         err = capsys.readouterr().err.strip()
-        assert err.startswith("amot: error: --box-iou-weight and --other-class-weight change the JDE losses"), err
+        assert err == (f"amot: error: {option[0]}: options of the JDE losses; nanodet trains with GFL's losses "
+                       "(which have their own GIoU term) and a training-free appearance map"), err

@@ -161,9 +161,13 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
     arch = arch or ("nanodet" if init == "coco" else "jde-small")
     if init == "coco" and arch != "nanodet":
         raise AmotError(f"--init coco fine-tunes the COCO NanoDet: use --arch nanodet, not {arch}")
-    if arch == "nanodet" and (box_iou_weight or other_class_weight != 1):
-        raise AmotError("--box-iou-weight and --other-class-weight change the JDE losses; nanodet trains with "
-                        "GFL's losses (which have their own GIoU term)")
+    jde_only = [name for name, given in (("--class-weight", bool(class_weight)),
+                                         ("--other-class-weight", other_class_weight != 1),
+                                         ("--box-iou-weight", bool(box_iou_weight)),
+                                         ("--id-classifier", id_classifier)) if given]
+    if arch == "nanodet" and jde_only:
+        raise AmotError(f"{', '.join(jde_only)}: options of the JDE losses; nanodet trains with GFL's losses "
+                        "(which have their own GIoU term) and a training-free appearance map")
     if arch == "nanodet" and weights is None:
         from export.train_nanodet import WEIGHTS_HINT
 
