@@ -9,7 +9,7 @@ and ``.md``. Ground truth too hidden to evaluate (flag 0) is "difficult" (VOC ru
 detections >= 50 % inside an ignored region are left out (the tracking evaluation's rule).
 
 A second table takes the detections the tracker acts on (score > 0.4, its ``high_thresh``):
-per class the recall there, each false positive's cause (``false_positive_causes``) --
+per class (``outcomes_at_threshold``) the recall there, each false positive's cause --
 on an object of another class, a second box on an object already found, a partial box
 (IoU 0.1-0.5 with some object), or background -- and each missed object's: a box of its class
 with IoU >= 0.5 that scored at most 0.4, a box of another class above 0.4 with IoU >= 0.5, a box
@@ -48,7 +48,7 @@ FP_CAUSES = ("other class", "duplicate", "partial box", "background")
 MISS_CAUSES = ("score below", "other class", "misplaced box", "no box")   # the first that applies
 
 
-def false_positive_causes(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
                           min_score: float = HIGH) -> Counter:
     """One frame's detections above ``min_score`` against its ground truth, VOC matching per
     class (score order, IoU >= 0.5, each object once; difficult objects neither count nor
@@ -144,7 +144,7 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         gt_xyxy = np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]]
         hidden = (f.visibility < min_vis)[g]
         acc.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
-        causes.update(false_positive_causes(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
+        causes.update(outcomes_at_threshold(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
                                   **{k: causes[(c, k)] for k in FP_CAUSES},

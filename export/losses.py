@@ -55,8 +55,8 @@ def gather(feat: Tensor, ind: Tensor) -> Tensor:
     return flat.gather(1, ind.unsqueeze(2).expand(-1, -1, c))
 
 
-def masked_l1(pred_map: Tensor, ind: Tensor, mask: Tensor, target: Tensor) -> Tensor:
-    pred = gather(pred_map, ind)
+def masked_l1(pred: Tensor, mask: Tensor, target: Tensor) -> Tensor:
+    """L1 over the real objects: pred, target (B, K, C) at the objects' centre cells, mask (B, K)."""
     m = mask.unsqueeze(2).expand_as(pred)
     return F.l1_loss(pred * m, target * m, reduction="sum") / (m.sum() + 1e-4)
 
@@ -160,10 +160,10 @@ class PairLoss(nn.Module):
         group = self.other_class_group if self.other_class_group.numel() else None
         boost = other_class_boost(t["hm"], self.other_class_weight, group) if self.other_class_weight != 1 else None
         hm = focal_loss(out["hm"], t["hm"], weight, boost)
-        wh = masked_l1(out["wh"], t["ind"], t["mask"], t["wh"])
-        reg = masked_l1(out["reg"], t["ind"], t["mask"], t["reg"])
-        giou = centre_box_giou_loss(gather(out["wh"], t["ind"]), gather(out["reg"], t["ind"]), t["wh"], t["reg"],
-                                    t["mask"])
+        pred_wh, pred_reg = gather(out["wh"], t["ind"]), gather(out["reg"], t["ind"])  # (B, K, 2) each
+        wh = masked_l1(pred_wh, t["mask"], t["wh"])
+        reg = masked_l1(pred_reg, t["mask"], t["reg"])
+        giou = centre_box_giou_loss(pred_wh, pred_reg, t["wh"], t["reg"], t["mask"])
         det = hm + self.wh_weight * wh + reg + self.box_iou_weight * giou
         emb_map = F.normalize(out["id"], dim=1)
         b, d, h, w = emb_map.shape

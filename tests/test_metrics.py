@@ -190,8 +190,8 @@ def test_golden_mot17_preprocessing() -> None:
     _assert_same(report.overall, GOLDEN["mot17"]["sequences"]["TUD-Stadtmitte"], "mot17")
 
 
-def test_false_positive_causes_hand_checked() -> None:
-    from benchmarks.detection_ap import false_positive_causes
+def test_outcomes_at_threshold_hand_checked() -> None:
+    from benchmarks.detection_ap import outcomes_at_threshold
 
     car, van = 4, 5
     gt = np.array([[0, 0, 40, 20], [100, 0, 140, 20], [200, 0, 240, 20]], float)
@@ -210,13 +210,13 @@ def test_false_positive_causes_hand_checked() -> None:
     ], float)
     scores = np.array([0.9, 0.8, 0.7, 0.95, 0.6, 0.9, 0.5, 0.45, 0.3, 0.42])
     cls = np.array([car, car, van, car, car, van, car, van, car, car])
-    out = false_positive_causes(dets, scores, cls, gt, gt_cls, difficult, min_score=0.4)
+    out = outcomes_at_threshold(dets, scores, cls, gt, gt_cls, difficult, min_score=0.4)
     assert dict(out) == {(car, "gt"): 2, (car, "tp"): 2, (car, "duplicate"): 2, (car, "background"): 1,
                          (van, "other class"): 1, (van, "partial box"): 1, (van, "other class, also own"): 1,
                          (car, "other class"): 1, (car, "other class, also own"): 1}
     # the same van peak on car 0 when no car detection is above the threshold: not "also own"
     # (then car 0 is missed as called a van, and car 1 has no box at all)
-    out = false_positive_causes(dets[2:3], scores[2:3], cls[2:3], gt, gt_cls, difficult, min_score=0.4)
+    out = outcomes_at_threshold(dets[2:3], scores[2:3], cls[2:3], gt, gt_cls, difficult, min_score=0.4)
     assert dict(out) == {(car, "gt"): 2, (van, "other class"): 1, (car, "miss: other class"): 1,
                          (car, "miss: no box"): 1}
     # each miss under the first cause that applies
@@ -227,7 +227,7 @@ def test_false_positive_causes_hand_checked() -> None:
         [100, 0, 140, 20],     # van on car B at 0.8: B missed, "other class"
         [220, 0, 260, 20],     # car at 0.9 with IoU 0.33 on car C: C missed, "misplaced box"
     ], float)                  # nothing near car D: "no box"
-    out = false_positive_causes(dets4, [0.3, 0.8, 0.8, 0.9], [car, van, van, car], gt4, [car] * 4, [False] * 4,
+    out = outcomes_at_threshold(dets4, [0.3, 0.8, 0.8, 0.9], [car, van, van, car], gt4, [car] * 4, [False] * 4,
                                 min_score=0.4)
     assert dict(out) == {(car, "gt"): 4, (van, "other class"): 2, (car, "partial box"): 1,
                          (car, "miss: score below"): 1, (car, "miss: other class"): 1,
