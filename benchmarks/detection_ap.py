@@ -15,6 +15,10 @@ on an object of another class, a second box on an object already found, a partia
 with IoU >= 0.5 that scored at most 0.4, a box of another class above 0.4 with IoU >= 0.5, a box
 of its class above 0.4 with IoU >= 0.1 that was not matched to it (too loose, or a neighbour's),
 or no box.
+
+The first table's "visible" rows repeat the AP50 with every object less than 75 % visible
+counted as difficult too (``VISIBLE``), which separates what occluders and the image border
+cost from what the look of an unhidden object costs.
 """
 from __future__ import annotations
 
@@ -44,6 +48,7 @@ from benchmarks.common import model_labels  # noqa: E402
 
 VEHICLES = (4, 5, 6, 9)
 HIGH = 0.4
+VISIBLE = 0.75   # the "visible" AP rows: objects at least this visible (the others count neither way)
 FP_CAUSES = ("other class", "duplicate", "partial box", "background")
 MISS_CAUSES = ("score below", "other class", "misplaced box", "no box")   # the first that applies
 
@@ -128,7 +133,7 @@ def distinct_objects(frames) -> dict[str, int]:
 
 def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=0.05)
-    acc, causes = APAccumulator(), Counter()
+    acc, acc_visible, causes = APAccumulator(), APAccumulator(), Counter()
     net_ms = []
     for image, f, min_vis, _ in frames:
         tensor, lb = det.preprocess(image)
@@ -144,6 +149,7 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         gt_xyxy = np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]]
         hidden = (f.visibility < min_vis)[g]
         acc.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
+        acc_visible.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
         causes.update(outcomes_at_threshold(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
@@ -152,8 +158,11 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
                                   "missed": {k: causes[(c, "miss: " + k)] for k in MISS_CAUSES}}
                for c in sorted({c for c, _ in causes})}
     veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
+    veh_visible = [v for c, v in acc_visible.result().items() if c in VEHICLES]
     return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
             "ap50_vehicles_mean": round(float(np.mean(veh)), 4) if veh else None,
+            "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc_visible.result().items())},
+            "ap50_visible_vehicles_mean": round(float(np.mean(veh_visible)), 4) if veh_visible else None,
             "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms),
             "at_high_thresh": at_high}
 
@@ -189,6 +198,10 @@ def main() -> int:
         lines.append(f"| {label[r['model']]} | {r['input_hw'][0]}x{r['input_hw'][1]} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes)
                      + f" | {r['ap50_vehicles_mean']:.3f} | {r['net_ms_median']:.1f} |")
+    for r in rows:
+        lines.append(f"| {label[r['model']]}, objects >= {VISIBLE:.0%} visible | | "
+                     + " | ".join(f"{r['ap50_visible'].get(c, float('nan')):.3f}" for c in classes)
+                     + f" | {r['ap50_visible_vehicles_mean']:.3f} | |")
     lines.append("| distinct objects | | " + " | ".join(str(result["distinct_objects"].get(c, 0)) for c in classes)
                  + " | | |")
     lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, "
