@@ -62,7 +62,10 @@ def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
     "other class" false positives whose object was also found as its own class (a second
     peak of the wrong class, rather than the object called the wrong class); and for each
     non-difficult object left unmatched, "miss: " + the first ``MISS_CAUSES`` cause that
-    applies (the detections at or below ``min_score`` count only for "score below").
+    applies (the detections at or below ``min_score`` count only for "score below"), and
+    "score below, another class higher" for the "score below" misses on which a box of
+    another class (IoU >= 0.5, any score) outscored the best box of its own: the class in doubt
+    rather than the object.
     det_xyxy (N, 4), det_scores (N,), det_classes (N,), gt_xyxy (M, 4) px, gt_classes (M,),
     gt_difficult (M,) bool."""
     out: Counter = Counter()
@@ -107,7 +110,11 @@ def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
         applies = {"score below": (same & ~high & (col >= 0.5)).any(),
                    "other class": (~same & high & (col >= 0.5)).any(),
                    "misplaced box": (same & high & (col >= 0.1)).any(), "no box": True}
-        out[(c, "miss: " + next(k for k in MISS_CAUSES if applies[k]))] += 1
+        cause = next(k for k in MISS_CAUSES if applies[k])
+        out[(c, "miss: " + cause)] += 1
+        if cause == "score below" and (det_scores[~same & (col >= 0.5)].max(initial=-1.0)
+                                       > det_scores[same & (col >= 0.5)].max()):
+            out[(c, "score below, another class higher")] += 1
     return out
 
 
@@ -155,7 +162,8 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
                                   **{k: causes[(c, k)] for k in FP_CAUSES},
                                   "other class, also own": causes[(c, "other class, also own")],
-                                  "missed": {k: causes[(c, "miss: " + k)] for k in MISS_CAUSES}}
+                                  "missed": {k: causes[(c, "miss: " + k)] for k in MISS_CAUSES},
+                                  "score below, another class higher": causes[(c, "score below, another class higher")]}
                for c in sorted({c for c, _ in causes})}
     veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
     veh_visible = [v for c, v in acc_visible.result().items() if c in VEHICLES]
@@ -209,15 +217,18 @@ def main() -> int:
               "(\"of which also own\": the other-class false positives whose object was also found as its "
               "own class, i.e. a second peak of the wrong class. A miss counts under the first cause that "
               f"applies: a box of its class with IoU >= 0.5 scored at most {HIGH}; another class's box above "
-              f"{HIGH} with IoU >= 0.5; its class's box above {HIGH} with IoU >= 0.1, not matched to it; no box)", "",
+              f"{HIGH} with IoU >= 0.5; its class's box above {HIGH} with IoU >= 0.1, not matched to it; no box. "
+              "\"score below, another class higher\": the \"score below\" misses on which another class's box "
+              "with IoU >= 0.5 scored higher than the best of its own class)", "",
               "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " | of which also own | missed: "
-              + " | missed: ".join(MISS_CAUSES) + " |",
-              "|---" * (5 + len(FP_CAUSES) + len(MISS_CAUSES)) + "|"]
+              + " | missed: ".join(MISS_CAUSES) + " | score below, another class higher |",
+              "|---" * (6 + len(FP_CAUSES) + len(MISS_CAUSES)) + "|"]
     for r in rows:
         for name, v in r["at_high_thresh"].items():
             lines.append(f"| {label[r['model']]} | {name} | {v['gt']} | {v['recall']:.3f} | "
                          + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v['other class, also own']} | "
-                         + " | ".join(str(v["missed"][k]) for k in MISS_CAUSES) + " |")
+                         + " | ".join(str(v["missed"][k]) for k in MISS_CAUSES)
+                         + f" | {v['score below, another class higher']} |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

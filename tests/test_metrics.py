@@ -230,8 +230,11 @@ def test_outcomes_at_threshold_hand_checked() -> None:
     out = outcomes_at_threshold(dets4, [0.3, 0.8, 0.8, 0.9], [car, van, van, car], gt4, [car] * 4, [False] * 4,
                                 min_score=0.4)
     assert dict(out) == {(car, "gt"): 4, (van, "other class"): 2, (car, "partial box"): 1,
-                         (car, "miss: score below"): 1, (car, "miss: other class"): 1,
-                         (car, "miss: misplaced box"): 1, (car, "miss: no box"): 1}
+                         (car, "miss: score below"): 1, (car, "score below, another class higher"): 1,
+                         (car, "miss: other class"): 1, (car, "miss: misplaced box"): 1, (car, "miss: no box"): 1}
+    # a van box on car A that scores under the car box (0.2 < 0.3): the miss is not in class doubt
+    out = outcomes_at_threshold(dets4[:2], [0.3, 0.2], [car, van], gt4[:1], [car], [False], min_score=0.4)
+    assert dict(out) == {(car, "gt"): 1, (car, "miss: score below"): 1}
 
 
 def test_inside_regions_is_the_tracking_evaluations_ignore_rule() -> None:
