@@ -277,9 +277,10 @@ def test_non_ascii_paths(video: Path, tmp_path: Path) -> None:
 def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path, capfd, caplog) -> None:
     """A stop between starting the encoder and its first frame (e.g. Ctrl-C) leaves no file
     and no "No frames have been written" warning from imageio-ffmpeg on stderr."""
-    from amot_cli.io.video_writer import H264Writer
-
+    import gc
     import logging
+
+    from amot_cli.io.video_writer import H264Writer
 
     writer = H264Writer(tmp_path / "clip.mp4", 25.0)
     writer.open(64, 48)
@@ -296,3 +297,12 @@ def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path
     writer.abort()
     assert list(tmp_path.iterdir()) == []
     assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []
+    # and when no abort() runs at all: a stop that leaves the encoder to the garbage collector
+    writer = H264Writer(tmp_path / "clip3.mp4", 25.0)
+    writer.open(64, 48)
+    del writer
+    gc.collect()
+    assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []
+    # other imageio-ffmpeg warnings still get through
+    logging.getLogger("imageio_ffmpeg").warning("something else")
+    assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == ["something else"]

@@ -20,6 +20,22 @@ from amot_cli.errors import AmotError
 X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium")
 
 
+class _NoFramesFilter(logging.Filter):
+    """Drops imageio-ffmpeg's "No frames have been written; the written video is invalid."
+
+    The generator logs it whenever it is closed before its first frame: by :meth:`H264Writer.abort`,
+    but also when it is garbage-collected after a stop signal came at the wrong moment, outside
+    any code of ours. A writer never keeps such a file (``abort`` deletes it), so the warning
+    only adds noise to a clean stop's one-line message. A filter on the logger catches every
+    path; raising the logger's level around ``abort`` caught only that one."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("No frames have been written")
+
+
+_NO_FRAMES_FILTER = _NoFramesFilter()
+
+
 class H264Writer:
     """Write (H, W, 3) BGR uint8 frames of one size to ``path`` at ``fps``."""
 
@@ -42,6 +58,7 @@ class H264Writer:
             import imageio_ffmpeg
         except ImportError:  # pragma: no cover - a declared dependency
             raise AmotError("video output needs imageio-ffmpeg: pip install imageio-ffmpeg") from None
+        logging.getLogger("imageio_ffmpeg").addFilter(_NO_FRAMES_FILTER)   # once: filters are a set
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._size = (width, height)
         self._gen = imageio_ffmpeg.write_frames(
@@ -70,19 +87,13 @@ class H264Writer:
         os.replace(self.tmp, self.path)
 
     def abort(self) -> None:
-        """Stop writing and delete the partial file (quietly: imageio-ffmpeg would warn
-        "No frames have been written" on stderr when stopped before the first frame)."""
+        """Stop writing and delete the partial file (quietly: see :class:`_NoFramesFilter`)."""
         gen, self._gen = self._gen, None
         if gen is not None:
-            log = logging.getLogger("imageio_ffmpeg")
-            level = log.level
-            log.setLevel(logging.ERROR)  # setLevel, not .level =: it clears the loggers' level cache
             try:
                 gen.close()
             except Exception:  # noqa: BLE001 - the partial file is removed either way
                 pass
-            finally:
-                log.setLevel(level)
         self.tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "H264Writer":
