@@ -100,7 +100,7 @@ def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool
 class JdeArch:
     """The small JDE network (FairMOT heads, stride 4) with :class:`export.losses.PairLoss`."""
 
-    loss_terms = ("hm", "wh", "reg", "wholemap", "nce", "idcls")
+    loss_terms = ("hm", "wh", "reg", "giou", "wholemap", "nce", "idcls")
     pad_value = 127.5
     batchnorm = True
     BACKBONE = ("stem", "s4", "s8", "s16", "s32")

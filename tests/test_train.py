@@ -235,6 +235,9 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
         out0 = model(batch["images"])
         (fairmot, p0), (boxed, p2) = PairLoss(32, 100)(out0, batch), PairLoss(32, 100, box_iou_weight=2.0)(out0, batch)
     assert p0["giou"] == pytest.approx(p2["giou"]) and p0["giou"] > 0
+    from export.arch import JdeArch   # the progress line prints every part the loss returns
+
+    assert set(JdeArch.loss_terms) == set(p0) - {"loss"}
     assert float(boxed - fairmot) == pytest.approx(0.5 * math.exp(1.85) * 2 * p0["giou"], rel=1e-4)
     crit = PairLoss(32, 100, classifier=True, box_iou_weight=1.0)
     params = list(model.parameters()) + list(crit.parameters())
