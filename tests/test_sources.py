@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import time
 from pathlib import Path
 
 import cv2
@@ -297,12 +298,22 @@ def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path
     writer.abort()
     assert list(tmp_path.iterdir()) == []
     assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []
-    # and when no abort() runs at all: a stop that leaves the encoder to the garbage collector
+    # and when no abort() runs at all: a stop that leaves the encoder to the garbage collector,
+    # before its first frame (quiet) and after some (its partial file goes too)
     writer = H264Writer(tmp_path / "clip3.mp4", 25.0)
     writer.open(64, 48)
     del writer
     gc.collect()
     assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []
+    writer, partial = H264Writer(tmp_path / "clip4.mp4", 25.0), tmp_path / ".clip4.partial.mp4"
+    deadline = time.monotonic() + 20
+    while not partial.exists() and time.monotonic() < deadline:   # ffmpeg creates it when it likes
+        writer.write(np.zeros((48, 64, 3), np.uint8))
+        time.sleep(0.01)
+    assert partial.exists()
+    del writer
+    gc.collect()
+    assert list(tmp_path.iterdir()) == []
     # other imageio-ffmpeg warnings still get through
     logging.getLogger("imageio_ffmpeg").warning("something else")
     assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == ["something else"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,15 @@ class _NoFramesFilter(logging.Filter):
 _NO_FRAMES_FILTER = _NoFramesFilter()
 
 
+def _discard(gen, tmp: Path) -> None:
+    """Stop the encoder generator ``gen`` and delete its partial file ``tmp``."""
+    try:
+        gen.close()
+    except Exception:  # noqa: BLE001 - the partial file is removed either way
+        pass
+    tmp.unlink(missing_ok=True)
+
+
 class H264Writer:
     """Write (H, W, 3) BGR uint8 frames of one size to ``path`` at ``fps``."""
 
@@ -45,6 +55,7 @@ class H264Writer:
         self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         self.fps, self.crf, self.preset, self.threads = float(fps), crf, preset, threads
         self._gen = None
+        self._cleanup: weakref.finalize | None = None   # abort(), or the garbage collector
         self._size: tuple[int, int] | None = None
         self.frames = 0
 
@@ -67,6 +78,9 @@ class H264Writer:
             output_params=["-crf", str(self.crf), "-preset", self.preset, "-movflags", "+faststart",
                            "-threads", str(self.threads)],
             ffmpeg_log_level="error")
+        # a writer dropped without close() or abort() (a stop at a bad moment) still removes its
+        # partial file, when it is collected or at exit
+        self._cleanup = weakref.finalize(self, _discard, self._gen, self.tmp)
         self._gen.send(None)
 
     def write(self, frame_bgr: NDArray[np.uint8]) -> None:
@@ -83,17 +97,16 @@ class H264Writer:
         if self._gen is None:
             return
         gen, self._gen = self._gen, None
+        if self._cleanup is not None:
+            self._cleanup.detach()
         gen.close()
         os.replace(self.tmp, self.path)
 
     def abort(self) -> None:
         """Stop writing and delete the partial file (quietly: see :class:`_NoFramesFilter`)."""
-        gen, self._gen = self._gen, None
-        if gen is not None:
-            try:
-                gen.close()
-            except Exception:  # noqa: BLE001 - the partial file is removed either way
-                pass
+        self._gen = None
+        if self._cleanup is not None:
+            self._cleanup()   # runs once: a second abort() or the collector finds it done
         self.tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "H264Writer":
