@@ -51,6 +51,7 @@ HIGH = 0.4
 VISIBLE = 0.75   # the "visible" AP rows: objects at least this visible (the others count neither way)
 FP_CAUSES = ("other class", "duplicate", "partial box", "background")
 MISS_CAUSES = ("score below", "other class", "misplaced box", "no box")   # the first that applies
+CLASS_DOUBT = "score below, another class higher"   # of the "score below" misses, see outcomes_at_threshold
 
 
 def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
@@ -114,7 +115,7 @@ def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
         out[(c, "miss: " + cause)] += 1
         if cause == "score below" and (det_scores[~same & (col >= 0.5)].max(initial=-1.0)
                                        > det_scores[same & (col >= 0.5)].max()):
-            out[(c, "score below, another class higher")] += 1
+            out[(c, CLASS_DOUBT)] += 1
     return out
 
 
@@ -158,18 +159,19 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         acc.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc_visible.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
         causes.update(outcomes_at_threshold(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
-    ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
+    ap_by_class, ap_visible_by_class = acc.result(), acc_visible.result()
+    ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_by_class.items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
                                   **{k: causes[(c, k)] for k in FP_CAUSES},
                                   "other class, also own": causes[(c, "other class, also own")],
                                   "missed": {k: causes[(c, "miss: " + k)] for k in MISS_CAUSES},
-                                  "score below, another class higher": causes[(c, "score below, another class higher")]}
+                                  CLASS_DOUBT: causes[(c, CLASS_DOUBT)]}
                for c in sorted({c for c, _ in causes})}
-    veh = [acc.result()[c] for c in VEHICLES if c in acc.result()]
-    veh_visible = [v for c, v in acc_visible.result().items() if c in VEHICLES]
+    veh = [v for c, v in ap_by_class.items() if c in VEHICLES]
+    veh_visible = [v for c, v in ap_visible_by_class.items() if c in VEHICLES]
     return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
             "ap50_vehicles_mean": round(float(np.mean(veh)), 4) if veh else None,
-            "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc_visible.result().items())},
+            "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_visible_by_class.items())},
             "ap50_visible_vehicles_mean": round(float(np.mean(veh_visible)), 4) if veh_visible else None,
             "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms),
             "at_high_thresh": at_high}
@@ -221,14 +223,14 @@ def main() -> int:
               "\"score below, another class higher\": the \"score below\" misses on which another class's box "
               "with IoU >= 0.5 scored higher than the best of its own class)", "",
               "| model | class | objects | recall | FP: " + " | FP: ".join(FP_CAUSES) + " | of which also own | missed: "
-              + " | missed: ".join(MISS_CAUSES) + " | score below, another class higher |",
+              + " | missed: ".join(MISS_CAUSES) + f" | {CLASS_DOUBT} |",
               "|---" * (6 + len(FP_CAUSES) + len(MISS_CAUSES)) + "|"]
     for r in rows:
         for name, v in r["at_high_thresh"].items():
             lines.append(f"| {label[r['model']]} | {name} | {v['gt']} | {v['recall']:.3f} | "
                          + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v['other class, also own']} | "
                          + " | ".join(str(v["missed"][k]) for k in MISS_CAUSES)
-                         + f" | {v['score below, another class higher']} |")
+                         + f" | {v[CLASS_DOUBT]} |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
