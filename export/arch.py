@@ -46,15 +46,19 @@ class Arch(Protocol):
 def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_classes: list[str],
                 dst_classes: tuple[str, ...]) -> list[str]:
     """Copy a state dict into ``model``; the ``hm`` head's rows follow the class names (classes
-    the source lacks keep their fresh initialisation). Returns the classes that were copied."""
+    the source lacks keep their fresh initialisation), and an ``hm_context`` branch the source
+    lacks (a ``jde-small`` source for ``jde-small-hc``) keeps its zero-output initialisation.
+    Returns the classes that were copied."""
     own = model.state_dict()
     copied = [c for c in dst_classes if c in src_classes]
-    for key in ("heads.hm.weight", "heads.hm.bias"):
-        if key in state:
+    for key in ("heads.hm.weight", "heads.hm.bias", "hm_context.2.weight", "hm_context.2.bias"):
+        if key in state and key in own:
             new = own[key].clone()
             for c in copied:
                 new[dst_classes.index(c)] = state[key][src_classes.index(c)]
             state = {**state, key: new}
+    if not any(k.startswith("hm_context.") for k in state):
+        state = {**state, **{k: v for k, v in own.items() if k.startswith("hm_context.")}}
     model.load_state_dict(state)
     return copied
 

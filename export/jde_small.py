@@ -5,6 +5,12 @@ top-down path fused down to stride 4 (64 channels) and a shared 3x3 trunk; heads
 (C classes, logits), ``wh`` (2: box width, height in feature cells), ``reg`` (2: sub-cell
 centre offset) and ``id`` (128-d ReID) as 1x1 convs. About 1.6 M parameters.
 
+``hm_hidden > 0`` (arch ``jde-small-hc``) adds a class-context branch beside the ``hm`` 1x1:
+3x3 conv (neck -> hm_hidden) + ReLU + 1x1 (hm_hidden -> C), summed into the ``hm`` logits -- the
+per-head 3x3 of FairMOT's heads, for ``hm`` only, where a found object's class is in doubt
+(van against car). Its last conv starts at zero, so a ``jde-small`` file loaded into it gives
+exactly that file's outputs until training moves the branch.
+
 Plain 3x3 convolutions rather than depthwise-separable ones: measured here with onnxruntime
 on 2 cores at 384x672, a depthwise-separable variant of similar cost gained nothing from int8
 (QDQ depthwise kernels are memory-bound), while this design runs ~2.5x faster in int8.
@@ -44,7 +50,8 @@ class JDESmall(nn.Module):
     """forward(images (N,3,H,W), H and W multiples of 32) -> {hm, wh, reg, id} at stride 4."""
 
     def __init__(self, num_classes: int = len(DEFAULT_CLASSES), reid_dim: int = 128,
-                 widths: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192), neck: int = 64) -> None:
+                 widths: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192), neck: int = 64,
+                 hm_hidden: int = 0) -> None:
         super().__init__()
         w1, w2, w3, w4, w5 = widths
         self.stem = conv_bn(3, w1, 3, 2)                                   # s2
@@ -55,6 +62,11 @@ class JDESmall(nn.Module):
         self.heads = nn.ModuleDict({"hm": nn.Conv2d(neck, num_classes, 1), "wh": nn.Conv2d(neck, 2, 1),
                                     "reg": nn.Conv2d(neck, 2, 1), "id": nn.Conv2d(neck, reid_dim, 1)})
         nn.init.constant_(self.heads["hm"].bias, -2.19)  # CenterNet/FairMOT prior
+        self.hm_context: nn.Sequential | None = None
+        if hm_hidden:
+            self.hm_context = nn.Sequential(nn.Conv2d(neck, hm_hidden, 3, 1, 1), nn.ReLU(inplace=True),
+                                            nn.Conv2d(hm_hidden, num_classes, 1))
+            nn.init.zeros_(self.hm_context[2].weight), nn.init.zeros_(self.hm_context[2].bias)
 
     def forward(self, x: Tensor) -> dict[str, Tensor]:
         c4 = self.s4(self.stem(x))
@@ -67,23 +79,28 @@ class JDESmall(nn.Module):
             top = F.interpolate(top, size=feats[level].shape[-2:], mode="nearest") + feats[level]
             top = self.smooth[level](top)
         trunk = self.trunk(top)
-        return {name: head(trunk) for name, head in self.heads.items()}
+        out = {name: head(trunk) for name, head in self.heads.items()}
+        if self.hm_context is not None:
+            out["hm"] = out["hm"] + self.hm_context(trunk)
+        return out
 
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-# name -> (backbone widths, neck channels); jde-small is the bundled amot-synth-s
-ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int]] = {
-    "jde-small": ((16, 32, 64, 128, 192), 64),
-    "jde-medium": ((24, 48, 96, 192, 256), 96),
+# name -> (backbone widths, neck channels, hm context channels); jde-small was amot-synth-s
+# through stage 8
+ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int]] = {
+    "jde-small": ((16, 32, 64, 128, 192), 64, 0),
+    "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32),
+    "jde-medium": ((24, 48, 96, 192, 256), 96, 0),
 }
 
 
 def build(arch: str, num_classes: int, reid_dim: int = 128) -> JDESmall:
-    widths, neck = ARCHS[arch]
-    return JDESmall(num_classes, reid_dim, widths, neck)
+    widths, neck, hm_hidden = ARCHS[arch]
+    return JDESmall(num_classes, reid_dim, widths, neck, hm_hidden)
 
 
 def _module_path(conv_output: str) -> str:
@@ -101,6 +118,7 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     ``model``: each conv gets the folded weight x sqrt(1 + eps) and its BatchNorm becomes
     mean 0, var 1, gamma 1, beta = the folded bias, which reproduces the ONNX exactly while
     the BatchNorm statistics stay frozen (train with :func:`freeze_batchnorm`).
+    A ``hm_context`` branch the file lacks keeps its initialisation (zero output).
     Returns the head names whose shapes differ from ``model`` (left as initialised)."""
     import onnx
     import torch
@@ -113,10 +131,13 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     with torch.no_grad():
         for node in (n for n in graph.node if n.op_type == "Conv"):
             wname = node.input[1]
-            name = wname[len("model."):-len(".weight")] if wname.startswith("model.heads.") else _module_path(node.output[0])
+            unfolded = wname.startswith(("model.heads.", "model.hm_context."))  # convs without BatchNorm
+            name = wname[len("model."):-len(".weight")] if unfolded else _module_path(node.output[0])
             w, b = inits[node.input[1]].copy(), inits[node.input[2]].copy()
             conv = modules.get(name)
-            if name.startswith("heads."):
+            if unfolded:
+                if name.startswith("hm_context.") and (conv is None or tuple(conv.weight.shape) != w.shape):
+                    raise ValueError(f"{path}: its hm context conv {name} {w.shape} does not fit this architecture")
                 if conv is None or tuple(conv.weight.shape) != w.shape:
                     skipped.append(name.split(".")[1])
                     continue

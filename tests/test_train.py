@@ -281,3 +281,55 @@ def test_class_heads_are_remapped_by_name() -> None:
     assert torch.equal(w_dst[0], w_src[4]) and torch.equal(w_dst[2], w_src[1])
     assert torch.equal(w_dst[1], fresh[1])  # a class the source lacks keeps its initialisation
     assert torch.equal(dst.heads["id"].weight, src.heads["id"].weight)
+
+
+def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> None:
+    """jde-small-hc from a jde-small file: the same outputs (the branch's last conv is zero);
+    trained (non-zero) branch: export -> load_folded_onnx reproduces it; a jde-small cannot take it."""
+    ort = pytest.importorskip("onnxruntime")
+    from amot_cli.detect.model_meta import ModelMeta
+    from amot_cli.detect.onnx_model import default_model_path
+    from export.jde_small import build, load_folded_onnx
+    from export.onnx_export import export_onnx
+
+    path = default_model_path("amot-synth-s.onnx")
+    plain, hc = build("jde-small", len(DEFAULT_CLASSES)), build("jde-small-hc", len(DEFAULT_CLASSES))
+    load_folded_onnx(plain, str(path)), load_folded_onnx(hc, str(path))
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        a, b = plain.eval()(x), hc.eval()(x)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        torch.manual_seed(1)
+        torch.nn.init.normal_(hc.hm_context[2].weight, std=0.05)
+        moved = hc(x)["hm"]
+    assert float((moved - a["hm"]).abs().max()) > 1e-3  # the branch adds to the class logits
+    meta = ModelMeta(input_hw=(64, 96), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    out = tmp_path / "hc.onnx"
+    export_onnx(hc, out, meta)
+    again = build("jde-small-hc", len(DEFAULT_CLASSES))
+    assert load_folded_onnx(again, str(out)) == []
+    with torch.no_grad():
+        np.testing.assert_allclose(again.eval()(x)["hm"].numpy(), moved.numpy(), atol=1e-4)
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    ref = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"images": x.numpy()})))
+    np.testing.assert_allclose(ref["hm"], torch.sigmoid(moved).numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="hm context"):
+        load_folded_onnx(build("jde-small", len(DEFAULT_CLASSES)), str(out))
+
+
+def test_hm_context_rows_follow_the_class_names() -> None:
+    from export.jde_small import build
+    from export.train import transfer_hm
+
+    src, dst = build("jde-small-hc", 5), build("jde-small-hc", 3)
+    torch.nn.init.normal_(src.hm_context[2].weight)
+    copied = transfer_hm(dst, src.state_dict(), list(DEFAULT_CLASSES), ("bus", "tricycle", "car"))
+    assert copied == ["bus", "car"]
+    w_src, w_dst = src.hm_context[2].weight.detach(), dst.hm_context[2].weight.detach()
+    assert torch.equal(w_dst[0], w_src[4]) and torch.equal(w_dst[2], w_src[1])
+    assert not w_dst[1].any()  # tricycle: the source lacks it, it keeps its zero start
+    assert torch.equal(dst.hm_context[0].weight, src.hm_context[0].weight)
+    plain_src, from_plain = build("jde-small", 5), build("jde-small-hc", 5)
+    before = from_plain.hm_context[0].weight.detach().clone()
+    transfer_hm(from_plain, plain_src.state_dict(), list(DEFAULT_CLASSES), DEFAULT_CLASSES)
+    assert torch.equal(from_plain.hm_context[0].weight, before) and not from_plain.hm_context[2].weight.any()
