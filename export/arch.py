@@ -63,16 +63,42 @@ def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_clas
     return copied
 
 
+def _init_path(init: str) -> Path:
+    if init == "synth":
+        from amot_cli.detect.onnx_model import default_model_path
+
+        return Path(default_model_path("amot-synth-s.onnx"))
+    return Path(init)
+
+
+def jde_arch_of(init: str) -> str:
+    """The JDE architecture ``--init`` holds (``amot train``'s default ``--arch``): a checkpoint's
+    recorded ``arch``; for an ONNX export the one whose neck width and ``hm`` context width
+    match its weights; ``jde-small`` for ``none`` or a path that is not there (its error comes
+    from :func:`initialise`)."""
+    path = _init_path(init)
+    if init == "none" or not path.is_file():
+        return "jde-small"
+    try:
+        if path.suffix != ".onnx":
+            return str(torch.load(path, map_location="cpu", weights_only=False).get("arch", "jde-small"))
+        import onnx
+
+        graph = onnx.load(str(path), load_external_data=False).graph
+    except Exception:  # not a checkpoint / not ONNX: initialise() says so in one line
+        return "jde-small"
+    shapes = {i.name: tuple(i.dims) for i in graph.initializer}
+    neck = shapes.get("model.heads.wh.weight", (0, 0))[1]
+    hidden = shapes.get("model.hm_context.0.weight", (0,))[0]
+    return next((name for name, (_, n, h) in JDE_ARCHS.items() if (n, h) == (neck, hidden)), "jde-small")
+
+
 def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:
     """Load ``cfg.init`` into a JDE ``model``; returns whether BatchNorm statistics must stay frozen."""
     if cfg.init == "none":
         return False
-    if cfg.init == "synth":
-        from amot_cli.detect.onnx_model import default_model_path
-
-        path = default_model_path("amot-synth-s.onnx")
-    else:
-        path = Path(cfg.init)
+    path = _init_path(cfg.init)
+    if cfg.init != "synth":
         if cfg.init == "coco":
             raise AmotError(f"--init coco fine-tunes the COCO NanoDet: use --arch nanodet, not {cfg.arch}")
         if not path.is_file():
@@ -174,4 +200,4 @@ def get_arch(name: str) -> Arch:
     raise AmotError(f"--arch {name}: choose from {', '.join(arch_names())}")
 
 
-__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "transfer_hm"]
+__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "jde_arch_of", "transfer_hm"]

@@ -315,6 +315,11 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
     np.testing.assert_allclose(ref["hm"], torch.sigmoid(moved).numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="hm context"):
         load_folded_onnx(build("jde-small", len(DEFAULT_CLASSES)), str(out))
+    from export.arch import jde_arch_of  # amot train's default --arch follows the --init file
+
+    (tmp_path / "junk.onnx").write_bytes(b"not onnx")
+    assert jde_arch_of(str(out)) == "jde-small-hc" and jde_arch_of(str(path)) == "jde-small"
+    assert jde_arch_of(str(tmp_path / "junk.onnx")) == jde_arch_of("none") == "jde-small"
 
 
 def test_hm_context_rows_follow_the_class_names() -> None:
