@@ -126,6 +126,8 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
 
     graph = onnx.load(path).graph
     inits = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    for node in (n for n in graph.node if n.op_type == "Identity" and n.input[0] in inits):
+        inits[node.output[0]] = inits[node.input[0]]  # equal tensors (zero biases) are shared
     modules = dict(model.named_modules())
     skipped: list[str] = []
     with torch.no_grad():

@@ -197,7 +197,11 @@ def test_info_without_onnx_package(tmp_path: Path) -> None:
                          env=env, cwd=REPO)
     assert res.returncode == 0, res.stderr
     out = res.stdout
-    assert "opset:" in out and "int8 quantised:              yes (DequantizeLinear x80" in out
+    import onnx  # in this (test) process only: the counts the subprocess must print without it
+    ops = [n.op_type for n in onnx.load(str(REPO / "models" / "amot-synth-s-int8.onnx")).graph.node]
+    dq, q = ops.count("DequantizeLinear"), ops.count("QuantizeLinear")
+    assert dq > 0 and q > 0
+    assert "opset:" in out and f"int8 quantised:              yes (DequantizeLinear x{dq}, QuantizeLinear x{q})" in out
     assert "images [1, 3, H, W]" in out and "hm [N, 5, H/4, W/4]" in out
     assert "_dim_" not in out and "out_height" not in out
     assert "input size:" in out and "672x384 (WIDTHxHEIGHT" in out

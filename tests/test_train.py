@@ -206,8 +206,11 @@ def test_folded_onnx_reproduces_the_bundled_model() -> None:
     from amot_cli.detect.onnx_model import default_model_path
     from export.jde_small import build, load_folded_onnx
 
+    from export.arch import jde_arch_of
+
     path = default_model_path("amot-synth-s.onnx")
-    model = build("jde-small", len(DEFAULT_CLASSES))
+    assert jde_arch_of(str(path)) == "jde-small-hc"  # stage 9 on (models/README.md)
+    model = build("jde-small-hc", len(DEFAULT_CLASSES))
     assert load_folded_onnx(model, str(path)) == []
     x = torch.rand(1, 3, 64, 96)
     out = model.eval()(x)
@@ -215,8 +218,8 @@ def test_folded_onnx_reproduces_the_bundled_model() -> None:
     ref = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"images": x.numpy()})))
     np.testing.assert_allclose(torch.sigmoid(out["hm"]).detach().numpy(), ref["hm"], atol=1e-5)
     np.testing.assert_allclose(out["id"].detach().numpy(), ref["id"], atol=1e-4)
-    other = build("jde-small", 3)
-    assert load_folded_onnx(other, str(path)) == ["hm"]  # a different class count keeps its own hm
+    with pytest.raises(ValueError, match="hm context"):  # a plain jde-small cannot hold its branch
+        load_folded_onnx(build("jde-small", len(DEFAULT_CLASSES)), str(path))
 
 
 def test_a_few_steps_lower_the_pair_losses() -> None:
@@ -292,9 +295,18 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
     from export.jde_small import build, load_folded_onnx
     from export.onnx_export import export_onnx
 
-    path = default_model_path("amot-synth-s.onnx")
+    meta = ModelMeta(input_hw=(64, 96), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    torch.manual_seed(0)
+    source = build("jde-small", len(DEFAULT_CLASSES)).eval()
+    export_onnx(source, tmp_path / "fresh.onnx", meta)  # untrained: its equal zero biases are shared
+    assert load_folded_onnx(build("jde-small", len(DEFAULT_CLASSES)), str(tmp_path / "fresh.onnx")) == []
+    for bn in (m for m in source.modules() if isinstance(m, torch.nn.BatchNorm2d)):  # as if trained
+        bn.running_mean.normal_(0, 0.1), bn.running_var.uniform_(0.5, 2), bn.bias.data.normal_(0, 0.1)
+    path = tmp_path / "plain.onnx"  # a jde-small file, as the bundled model was up to stage 8
+    export_onnx(source, path, meta)
     plain, hc = build("jde-small", len(DEFAULT_CLASSES)), build("jde-small-hc", len(DEFAULT_CLASSES))
-    load_folded_onnx(plain, str(path)), load_folded_onnx(hc, str(path))
+    assert load_folded_onnx(plain, str(path)) == [] and load_folded_onnx(hc, str(path)) == []
+    assert load_folded_onnx(build("jde-small", 3), str(path)) == ["hm"]  # another class count keeps its hm
     x = torch.rand(1, 3, 64, 96)
     with torch.no_grad():
         a, b = plain.eval()(x), hc.eval()(x)
@@ -303,7 +315,6 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
         torch.nn.init.normal_(hc.hm_context[2].weight, std=0.05)
         moved = hc(x)["hm"]
     assert float((moved - a["hm"]).abs().max()) > 1e-3  # the branch adds to the class logits
-    meta = ModelMeta(input_hw=(64, 96), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
     out = tmp_path / "hc.onnx"
     export_onnx(hc, out, meta)
     again = build("jde-small-hc", len(DEFAULT_CLASSES))
@@ -319,6 +330,7 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
 
     (tmp_path / "junk.onnx").write_bytes(b"not onnx")
     assert jde_arch_of(str(out)) == "jde-small-hc" and jde_arch_of(str(path)) == "jde-small"
+    assert jde_arch_of(str(default_model_path("amot-synth-s.onnx"))) == "jde-small-hc"
     assert jde_arch_of(str(tmp_path / "junk.onnx")) == jde_arch_of("none") == "jde-small"
 
 
