@@ -90,7 +90,7 @@ def count_parameters(model: nn.Module) -> int:
 
 
 # name -> (backbone widths, neck channels, hm context channels); jde-small was amot-synth-s
-# through stage 8
+# through stage 8, jde-small-hc is it since stage 9
 ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int]] = {
     "jde-small": ((16, 32, 64, 128, 192), 64, 0),
     "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32),
