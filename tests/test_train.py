@@ -204,9 +204,8 @@ def test_reid_measure_hand_values() -> None:
 def test_folded_onnx_reproduces_the_bundled_model() -> None:
     ort = pytest.importorskip("onnxruntime")
     from amot_cli.detect.onnx_model import default_model_path
-    from export.jde_small import build, load_folded_onnx
-
     from export.arch import jde_arch_of
+    from export.jde_small import build, load_folded_onnx
 
     path = default_model_path("amot-synth-s.onnx")
     assert jde_arch_of(str(path)) == "jde-small-hc"  # stage 9 on (models/README.md)
@@ -291,7 +290,6 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
     trained (non-zero) branch: export -> load_folded_onnx reproduces it; a jde-small cannot take it."""
     ort = pytest.importorskip("onnxruntime")
     from amot_cli.detect.model_meta import ModelMeta
-    from amot_cli.detect.onnx_model import default_model_path
     from export.jde_small import build, load_folded_onnx
     from export.onnx_export import export_onnx
 
@@ -330,7 +328,6 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
 
     (tmp_path / "junk.onnx").write_bytes(b"not onnx")
     assert jde_arch_of(str(out)) == "jde-small-hc" and jde_arch_of(str(path)) == "jde-small"
-    assert jde_arch_of(str(default_model_path("amot-synth-s.onnx"))) == "jde-small-hc"
     assert jde_arch_of(str(tmp_path / "junk.onnx")) == jde_arch_of("none") == "jde-small"
 
 
