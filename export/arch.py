@@ -130,7 +130,7 @@ def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool
 class JdeArch:
     """The small JDE network (FairMOT heads, stride 4) with :class:`export.losses.PairLoss`."""
 
-    loss_terms = ("hm", "wh", "reg", "giou", "wholemap", "nce", "idcls")
+    loss_terms = ("hm", "wh", "reg", "giou", "neighbour_box", "wholemap", "nce", "idcls")
     pad_value = 127.5
     batchnorm = True
     BACKBONE = ("stem", "s4", "s8", "s16", "s32")
@@ -148,7 +148,8 @@ class JdeArch:
         return PairLoss(model.heads["id"].out_channels, cfg.num_ids, cfg.id_classifier, cfg.tau,
                         class_weights=weights, other_class_weight=cfg.other_class_weight,
                         other_class_group=torch.tensor([c in cfg.other_class_among for c in cfg.classes])
-                        if cfg.other_class_among else None, box_iou_weight=cfg.box_iou_weight)
+                        if cfg.other_class_among else None, box_iou_weight=cfg.box_iou_weight,
+                        neighbour_box_weight=cfg.neighbour_box_weight)
 
     def initialise(self, cfg, model: nn.Module, echo: Callable[[str], None]) -> bool:
         return initialise(cfg, model, echo)
@@ -181,6 +182,8 @@ class JdeArch:
         other = f", other classes' objects x{cfg.other_class_weight:g} as heatmap negatives{among}" \
             if cfg.other_class_weight != 1 else ""
         box = f" + GIoU x{cfg.box_iou_weight:g} on the centre box" if cfg.box_iou_weight else ""
+        if cfg.neighbour_box_weight:
+            box += f"; the box terms also at the 8 cells around each centre, x{cfg.neighbour_box_weight:g}"
         return [f"- losses: detection (focal{other}, L1 wh/reg{box}) + whole-map ReID cross-entropy (tau {cfg.tau}, both "
                 f"directions) + InfoNCE among the batch's objects{' + identity classifier' if cfg.id_classifier else ''}"]
 

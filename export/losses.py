@@ -1,6 +1,7 @@
 """FairMOT's training losses: CenterNet focal loss on ``hm``, L1 on ``wh``/``reg`` at object
-centres (optionally with a GIoU term on the same boxes), identity cross-entropy on the ReID
-embedding, and uncertainty-weighted task balance; plus the pair losses AMC needs (``PairLoss``)."""
+centres (optionally with a GIoU term on the same boxes, and optionally at the 8 cells around
+each centre too), identity cross-entropy on the ReID embedding, and uncertainty-weighted task
+balance; plus the pair losses AMC needs (``PairLoss``)."""
 from __future__ import annotations
 
 import math
@@ -82,6 +83,42 @@ def centre_box_giou_loss(pred_wh: Tensor, pred_reg: Tensor, target_wh: Tensor, t
     return (1 - giou).mean()
 
 
+NEIGHBOURS = ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1))
+
+
+def neighbour_targets(ind: Tensor, reg: Tensor, wh: Tensor, mask: Tensor, ignore: Tensor
+                      ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Box targets at the 8 cells around each object's centre cell, for a peak that lands one
+    cell off the centre (measured on ``hard`` pedestrians with the stage 9 model: 8 % of the
+    found ones peak off-centre, and 85 of their 154 misplaced boxes do): there the regression
+    must still point at the object, so the target offset is the centre's minus the step
+    (values in [-1, 2) instead of [0, 1)) and the size is the object's. A cell that is some
+    object's centre cell, is ignored, or lies outside the map gets no target; a cell next to
+    several centres serves the nearest (sub-cell distance, cell centre to box centre).
+
+    ind (B, K) flat centre cells; reg, wh (B, K, 2); mask (B, K) 1 = real object; ignore
+    (B, H, W) 1 = ignored cell. Returns (B, 8K) cells, (B, 8K, 2) offsets, (B, 8K, 2) sizes and
+    (B, 8K) mask, neighbour-major (entry n * K + k is neighbour n of object k)."""
+    b, k = ind.shape
+    h, w = ignore.shape[-2:]
+    step = torch.tensor(NEIGHBOURS, dtype=reg.dtype, device=reg.device)            # (8, 2)
+    gx, gy = (ind % w)[:, None], (ind // w)[:, None]                                 # (B, 1, K)
+    nx, ny = gx + step[:, 0, None].long(), gy + step[:, 1, None].long()              # (B, 8, K)
+    inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h) & (mask[:, None] > 0)
+    cell = (ny.clamp(0, h - 1) * w + nx.clamp(0, w - 1))
+    n_reg = reg[:, None] - step[None, :, None]                                       # (B, 8, K, 2)
+    dist = (n_reg - 0.5).norm(dim=-1)    # cell centre -> object centre, in cells
+    flat = cell.reshape(b, -1)
+    centre = torch.zeros(b, h * w, dtype=torch.bool, device=ind.device)
+    centre.scatter_(1, ind, mask > 0)
+    ok = inside.reshape(b, -1) & ~centre.gather(1, flat) & (ignore.reshape(b, -1).gather(1, flat) < 0.5)
+    d = torch.where(ok, dist.reshape(b, -1), torch.full_like(dist.reshape(b, -1), float("inf")))
+    nearest = torch.full((b, h * w), float("inf"), dtype=d.dtype, device=d.device)
+    nearest.scatter_reduce_(1, flat, d, reduce="amin")
+    ok = ok & (d <= nearest.gather(1, flat))
+    return flat, n_reg.reshape(b, -1, 2), wh[:, None].expand(-1, 8, -1, -1).reshape(b, -1, 2), ok.float()
+
+
 def central_cells(box_cells: Tensor, ind: Tensor, hw: tuple[int, int], fraction: float) -> Tensor:
     """(N, 4) boxes x1 y1 x2 y2 in feature cells and (N,) centre cells -> (N, H*W) bool: cells
     whose centre lies in the central ``fraction`` of the box (always the centre cell too)."""
@@ -134,15 +171,19 @@ class PairLoss(nn.Module):
     of other_class_group (C,) bool (None = all). positive_fraction:
     central share of a box whose cells are the whole-map targets. box_iou_weight: weight of
     ``centre_box_giou_loss`` beside FairMOT's L1 terms (0 = FairMOT's detection loss; the
-    term is logged either way).
+    term is logged either way). neighbour_box_weight: weight of the same box terms (L1 and
+    GIoU) at the 8 cells around each centre (``neighbour_targets``; 0 = centre cells only,
+    FairMOT's rule).
     """
 
     def __init__(self, reid_dim: int, num_ids: int, classifier: bool = False, tau: float = 0.07,
                  wh_weight: float = 0.1, class_weights: Tensor | None = None,
                  positive_fraction: float = 0.5, other_class_weight: float = 1.0,
-                 other_class_group: Tensor | None = None, box_iou_weight: float = 0.0) -> None:
+                 other_class_group: Tensor | None = None, box_iou_weight: float = 0.0,
+                 neighbour_box_weight: float = 0.0) -> None:
         super().__init__()
         self.other_class_weight, self.box_iou_weight = other_class_weight, box_iou_weight
+        self.neighbour_box_weight = neighbour_box_weight
         # configuration, not learnt state: not saved, so checkpoints from before it still resume
         self.register_buffer("other_class_group", other_class_group if other_class_group is not None
                              else torch.ones(0, dtype=torch.bool), persistent=False)
@@ -165,6 +206,11 @@ class PairLoss(nn.Module):
         reg = masked_l1(pred_reg, t["mask"], t["reg"])
         giou = centre_box_giou_loss(pred_wh, pred_reg, t["wh"], t["reg"], t["mask"])
         det = hm + self.wh_weight * wh + reg + self.box_iou_weight * giou
+        n_ind, n_reg, n_wh, n_mask = neighbour_targets(t["ind"], t["reg"], t["wh"], t["mask"], t["ignore"])
+        p_wh, p_reg = gather(out["wh"], n_ind), gather(out["reg"], n_ind)
+        nb = (self.wh_weight * masked_l1(p_wh, n_mask, n_wh) + masked_l1(p_reg, n_mask, n_reg)
+              + self.box_iou_weight * centre_box_giou_loss(p_wh, p_reg, n_wh, n_reg, n_mask))  # logged either way
+        det = det + self.neighbour_box_weight * nb
         emb_map = F.normalize(out["id"], dim=1)
         b, d, h, w = emb_map.shape
         flat = emb_map.view(b, d, h * w)
@@ -194,5 +240,6 @@ class PairLoss(nn.Module):
                 cls = F.cross_entropy(self.classifier(self.emb_scale * emb[keep]), t["ids"][keep])
             idl = idl + cls
         total = 0.5 * (torch.exp(-self.s_det) * det + torch.exp(-self.s_id) * idl + self.s_det + self.s_id)
-        return total, {k: float(v.detach()) for k, v in (("loss", total), ("hm", hm), ("wh", wh), ("reg", reg),
-                                                          ("giou", giou), ("wholemap", wm), ("nce", nce), ("idcls", cls))}
+        terms = (("loss", total), ("hm", hm), ("wh", wh), ("reg", reg), ("giou", giou), ("neighbour_box", nb),
+                 ("wholemap", wm), ("nce", nce), ("idcls", cls))
+        return total, {k: float(v.detach()) for k, v in terms}

@@ -62,6 +62,7 @@ class TrainConfig:
     other_class_weight: float = 1.0         # heatmap negatives on other classes' objects (1 = FairMOT)
     other_class_among: tuple[str, ...] = ()  # the classes that compete so; () = all
     box_iou_weight: float = 0.0             # GIoU loss on the centre cell's box (0 = FairMOT's L1 only)
+    neighbour_box_weight: float = 0.0       # the box losses at the 8 cells around each centre too (0 = FairMOT)
     max_gap: int = 10
     val: list[Path] = field(default_factory=list)
     val_every: int = 500

@@ -14,8 +14,8 @@ from amot_cli.metrics.reid import ReidAccumulator, boxes_to_cells  # noqa: E402
 from export.data import draw_gaussian, gaussian_radius  # noqa: E402
 from export.datasets import LabelledFrame  # noqa: E402
 from export.jde_small import DEFAULT_CLASSES, JDESmall  # noqa: E402
-from export.losses import (PairLoss, central_cells, centre_box_giou_loss, focal_loss, gather, info_nce, other_class_boost,  # noqa: E402
-                           whole_map_loss)
+from export.losses import (PairLoss, central_cells, centre_box_giou_loss, focal_loss, gather, info_nce,  # noqa: E402
+                           neighbour_targets, other_class_boost, whole_map_loss)
 from export.pairs import PairSampler, SamplerConfig  # noqa: E402
 
 
@@ -134,6 +134,36 @@ def test_centre_box_giou_loss_hand_values() -> None:
     assert float(centre_box_giou_loss(pred_wh, pred_reg, target_wh, target_reg, torch.zeros(1, 3))) == 0.0
 
 
+def test_neighbour_box_targets_hand_values() -> None:
+    # a 4 x 5 map; A centred in cell (x 1, y 1) at offset (0.8, 0.5), size 2 x 3; B in cell (3, 1)
+    # at (0.4, 0.5), size 1 x 1; a padding slot; cell (0, 0) ignored
+    ind = torch.tensor([[1 * 5 + 1, 1 * 5 + 3, 0]])
+    reg = torch.tensor([[[0.8, 0.5], [0.4, 0.5], [0.0, 0.0]]])
+    wh = torch.tensor([[[2.0, 3.0], [1.0, 1.0], [0.0, 0.0]]])
+    mask = torch.tensor([[1.0, 1.0, 0.0]])
+    ignore = torch.zeros(1, 4, 5)
+    ignore[0, 0, 0] = 1.0
+    cells, n_reg, n_wh, n_mask = neighbour_targets(ind, reg, wh, mask, ignore)
+    assert cells.shape == (1, 24) and n_reg.shape == n_wh.shape == (1, 24, 2)
+    got = {(int(c) % 5, int(c) // 5): (tuple(round(v, 4) for v in r.tolist()), tuple(s.tolist()))
+           for c, r, s, m in zip(cells[0], n_reg[0], n_wh[0], n_mask[0]) if m > 0}
+    # cell (2, 1) lies between the centres: 0.7 cells from A's (|(-0.2, 0.5) - 0.5|), 0.9 from
+    # B's (|(1.4, 0.5) - 0.5|), so it is A's, offset (0.8 - 1, 0.5); (0, 0) is ignored, and
+    # neither centre cell is a neighbour target
+    assert got[(2, 1)] == ((-0.2, 0.5), (2.0, 3.0))
+    assert got[(1, 0)] == ((0.8, 1.5), (2.0, 3.0)) and got[(0, 2)] == ((1.8, -0.5), (2.0, 3.0))
+    assert got[(4, 2)] == ((-0.6, -0.5), (1.0, 1.0)) and got[(2, 0)][1] == (2.0, 3.0)
+    assert set(got) == {(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1), (2, 2),     # A's 7
+                        (3, 0), (4, 0), (4, 1), (3, 2), (4, 2)}                       # B's 5
+    # the predicted boxes at those cells: exact targets cost nothing, and the loss's weight
+    # scales only the neighbour term
+    out = {"wh": torch.zeros(1, 2, 4, 5), "reg": torch.zeros(1, 2, 4, 5)}
+    for (x, y), (r, s) in got.items():
+        out["reg"][0, :, y, x], out["wh"][0, :, y, x] = torch.tensor(r), torch.tensor(s)
+    p_wh, p_reg = gather(out["wh"], cells), gather(out["reg"], cells)
+    assert float(centre_box_giou_loss(p_wh, p_reg, n_wh, n_reg, n_mask)) == pytest.approx(0.0, abs=1e-6)
+
+
 def test_other_class_boost_hand_values() -> None:
     # 2 classes, 3 cells: a car centre (car 1), the rim of its Gaussian (car 0.5), background
     gt = torch.tensor([[[[1.0, 0.5, 0.0]], [[0.0, 0.0, 0.0]]]])
@@ -241,6 +271,10 @@ def test_a_few_steps_lower_the_pair_losses() -> None:
 
     assert set(JdeArch.loss_terms) == set(p0) - {"loss"}
     assert float(boxed - fairmot) == pytest.approx(0.5 * math.exp(1.85) * 2 * p0["giou"], rel=1e-4)
+    with torch.no_grad():  # the neighbour box term likewise (logged at weight 0)
+        nbw, p3 = PairLoss(32, 100, neighbour_box_weight=0.5)(out0, batch)
+    assert p3["neighbour_box"] == pytest.approx(p0["neighbour_box"]) and p0["neighbour_box"] > 0
+    assert float(nbw - fairmot) == pytest.approx(0.5 * math.exp(1.85) * 0.5 * p0["neighbour_box"], rel=1e-4)
     crit = PairLoss(32, 100, classifier=True, box_iou_weight=1.0)
     params = list(model.parameters()) + list(crit.parameters())
     moments = [torch.zeros_like(q) for q in params]

@@ -123,6 +123,9 @@ def _vehicle_shares(spec: str) -> tuple[float, float, float, float]:
 @click.option("--box-iou-weight", type=click.FloatRange(0), default=0.0, show_default=True,
               help="Weight of a GIoU loss on each object's box at its centre cell, beside FairMOT's L1 "
                    "(0 = FairMOT's loss). Scale-free, so small objects' boxes count as much as large ones'.")
+@click.option("--neighbour-box-weight", type=click.FloatRange(0), default=0.0, show_default=True,
+              help="Weight of the box losses (L1, and GIoU with --box-iou-weight) at the 8 cells around each "
+                   "object's centre, so a peak one cell off still gives the object's box (0 = FairMOT: centre only).")
 @click.option("--synth-presets", default="uav=0.6,hard=0.25,easy=0.15", show_default=True,
               help="Preset shares of the synthetic stream.")
 @click.option("--vehicle-share", default=None,
@@ -143,7 +146,8 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
           crop_size: str, steps: int | None, epochs: float | None, batch: int, lr: float, device: str,
           val: tuple[Path, ...], val_every: int, val_frames: int, resume: bool, freeze: str,
           synth_ratio: float | None, mot_classes: str, id_classifier: bool, class_weight: str | None,
-          other_class_weight: float, other_class_among: str | None, box_iou_weight: float, synth_presets: str,
+          other_class_weight: float, other_class_among: str | None, box_iou_weight: float, neighbour_box_weight: float,
+          synth_presets: str,
           vehicle_share: str | None, van_share: float | None, max_gap: int,
           time_limit_min: float, workers: int, threads: int,
           seed: int, log_every: int, ckpt_every: int, int8: bool) -> None:
@@ -168,6 +172,7 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
     jde_only = [name for name, given in (("--class-weight", bool(class_weight)),
                                          ("--other-class-weight", other_class_weight != 1),
                                          ("--box-iou-weight", bool(box_iou_weight)),
+                                         ("--neighbour-box-weight", bool(neighbour_box_weight)),
                                          ("--id-classifier", id_classifier)) if given]
     if arch == "nanodet" and jde_only:
         raise AmotError(f"{', '.join(jde_only)}: options of the JDE losses; nanodet trains with GFL's losses "
@@ -204,7 +209,7 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
                       epochs=epochs, batch=batch, lr=lr, device=device, freeze=freeze, id_classifier=id_classifier,
                       class_weights=_weights(class_weight, names),
                       other_class_weight=other_class_weight, other_class_among=among,
-                      box_iou_weight=box_iou_weight, max_gap=max_gap, val=list(val),
+                      box_iou_weight=box_iou_weight, neighbour_box_weight=neighbour_box_weight, max_gap=max_gap, val=list(val),
                       val_every=val_every, val_frames=val_frames, resume=resume, seed=seed, threads=threads,
                       workers=workers, log_every=log_every, ckpt_every=ckpt_every, time_limit_min=time_limit_min,
                       int8=int8, command=_command_line(click.get_current_context()))
