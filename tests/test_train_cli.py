@@ -25,11 +25,11 @@ def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
                      "--crop", "160x96", "--workers", "0", "--threads", "1", "--log-every", "2", "--val", data,
                      "--val-every", "4", "--val-frames", "4", "--ckpt-every", "2",
                      "--other-class-weight", "3", "--other-class-among", "car,van,truck,bus",
-                     "--box-iou-weight", "0.5"]) == 0
+                     "--box-iou-weight", "0.5", "--neighbour-box-weight", "0.5"]) == 0
     records = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
     steps = [r for r in records if "loss" in r]
     assert [r["step"] for r in steps] == [2, 4]
-    assert all(r[k] > 0 for r in steps for k in ("hm", "wh", "giou", "wholemap", "nce"))
+    assert all(r[k] > 0 for r in steps for k in ("hm", "wh", "giou", "neighbour_box", "wholemap", "nce"))
     val = [r for r in records if "val" in r]
     assert val and set(val[-1]["val"]["reid"]) == {"1", "3"} and "car" in val[-1]["val"]["ap50"]
     for name in ("model.onnx", "model-int8.onnx", "best.pt", "last.pt", "MODEL_CARD.md"):
@@ -39,7 +39,7 @@ def test_train_on_visdrone_layout_then_track(tmp_path: Path) -> None:
     assert "init synth" in det.meta.source
     card = (run / "MODEL_CARD.md").read_text()
     assert "amot train --data" in card and "heatmap negatives among car, van, truck, bus" in card
-    assert "GIoU x0.5 on the centre box" in card
+    assert "GIoU x0.5 on the centre box; the box terms also at the 8 cells around each centre, x0.5" in card
     out = tmp_path / "tracks"
     assert run_amot(["track", data / "sequences", "-o", out, "--model", run / "model-int8.onnx",
                      "--no-save-video", "--quiet", "--threads", "1"]) == 0
@@ -95,8 +95,8 @@ def test_vehicle_shares_fix_the_named_types_and_split_the_rest() -> None:
 
 
 def test_jde_loss_options_are_refused_for_nanodet(tmp_path: Path, capsys) -> None:
-    for option in (["--box-iou-weight", "1"], ["--other-class-weight", "2"], ["--class-weight", "van=2"],
-                   ["--id-classifier"]):
+    for option in (["--box-iou-weight", "1"], ["--neighbour-box-weight", "1"], ["--other-class-weight", "2"],
+                   ["--class-weight", "van=2"], ["--id-classifier"]):
         code = run_amot(["train", "--init", "coco", "--out", tmp_path / "r", "--steps", "1", *option])
         assert code == 2
         err = capsys.readouterr().err.strip()
