@@ -57,8 +57,9 @@ def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_clas
             for c in copied:
                 new[dst_classes.index(c)] = state[key][src_classes.index(c)]
             state = {**state, key: new}
-    if not any(k.startswith("hm_context.") for k in state):
-        state = {**state, **{k: v for k, v in own.items() if k.startswith("hm_context.")}}
+    for branch in ("hm_context.", "fine."):  # zero-output branches the source lacks
+        if not any(k.startswith(branch) for k in state):
+            state = {**state, **{k: v for k, v in own.items() if k.startswith(branch)}}
     model.load_state_dict(state)
     return copied
 
@@ -74,7 +75,7 @@ def _init_path(init: str) -> Path:
 def jde_arch_of(init: str) -> str:
     """The JDE architecture ``--init`` holds (``amot train``'s default ``--arch``): a checkpoint's
     recorded ``arch``; for an ONNX export the one whose neck width and ``hm`` context width
-    match its weights; ``jde-small`` for ``none`` or a path that is not there (its error comes
+    and whether it has the stride-2 skip match its weights; ``jde-small`` for ``none`` or a path that is not there (its error comes
     from :func:`initialise`)."""
     path = _init_path(init)
     if init == "none" or not path.is_file():
@@ -90,7 +91,8 @@ def jde_arch_of(init: str) -> str:
     shapes = {i.name: tuple(i.dims) for i in graph.initializer}
     neck = shapes.get("model.heads.wh.weight", (0, 0))[1]
     hidden = shapes.get("model.hm_context.0.weight", (0,))[0]
-    return next((name for name, (_, n, h) in JDE_ARCHS.items() if (n, h) == (neck, hidden)), "jde-small")
+    fine = "model.fine.weight" in shapes
+    return next((name for name, (_, n, h, f) in JDE_ARCHS.items() if (n, h, f) == (neck, hidden, fine)), "jde-small")
 
 
 def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:

@@ -11,6 +11,11 @@ per-head 3x3 of FairMOT's heads, for ``hm`` only, where a found object's class i
 (van against car). Its last conv starts at zero, so a ``jde-small`` file loaded into it gives
 exactly that file's outputs until training moves the branch.
 
+``fine`` (arch ``jde-small-hcf``) adds a stride-2 skip into the stride-4 neck: a 2x2 conv, stride
+2, from the stem's output (stride 2) to the neck width, summed into the stride-4 lateral, so the
+heads see the four stride-2 cells under each of their cells (the sub-cell layout of a small
+object). It starts at zero too, so a ``jde-small-hc`` file loads into it unchanged.
+
 Plain 3x3 convolutions rather than depthwise-separable ones: measured here with onnxruntime
 on 2 cores at 384x672, a depthwise-separable variant of similar cost gained nothing from int8
 (QDQ depthwise kernels are memory-bound), while this design runs ~2.5x faster in int8.
@@ -51,7 +56,7 @@ class JDESmall(nn.Module):
 
     def __init__(self, num_classes: int = len(DEFAULT_CLASSES), reid_dim: int = 128,
                  widths: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192), neck: int = 64,
-                 hm_hidden: int = 0) -> None:
+                 hm_hidden: int = 0, fine: bool = False) -> None:
         super().__init__()
         w1, w2, w3, w4, w5 = widths
         self.stem = conv_bn(3, w1, 3, 2)                                   # s2
@@ -67,13 +72,20 @@ class JDESmall(nn.Module):
             self.hm_context = nn.Sequential(nn.Conv2d(neck, hm_hidden, 3, 1, 1), nn.ReLU(inplace=True),
                                             nn.Conv2d(hm_hidden, num_classes, 1))
             nn.init.zeros_(self.hm_context[2].weight), nn.init.zeros_(self.hm_context[2].bias)
+        self.fine: nn.Conv2d | None = None
+        if fine:
+            self.fine = nn.Conv2d(w1, neck, 2, 2)
+            nn.init.zeros_(self.fine.weight), nn.init.zeros_(self.fine.bias)
 
     def forward(self, x: Tensor) -> dict[str, Tensor]:
-        c4 = self.s4(self.stem(x))
+        c2 = self.stem(x)
+        c4 = self.s4(c2)
         c8 = self.s8(c4)
         c16 = self.s16(c8)
         c32 = self.s32(c16)
         feats = [lat(c) for lat, c in zip(self.lateral, (c4, c8, c16, c32))]
+        if self.fine is not None:
+            feats[0] = feats[0] + self.fine(c2)
         top = feats[3]
         for level in (2, 1, 0):  # top-down: upsample, add the lateral, smooth
             top = F.interpolate(top, size=feats[level].shape[-2:], mode="nearest") + feats[level]
@@ -89,18 +101,19 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-# name -> (backbone widths, neck channels, hm context channels); jde-small was amot-synth-s
-# through stage 8, jde-small-hc is it since stage 9
-ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int]] = {
-    "jde-small": ((16, 32, 64, 128, 192), 64, 0),
-    "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32),
-    "jde-medium": ((24, 48, 96, 192, 256), 96, 0),
+# name -> (backbone widths, neck channels, hm context channels, stride-2 skip); jde-small was
+# amot-synth-s through stage 8, jde-small-hc is it since stage 9
+ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int, bool]] = {
+    "jde-small": ((16, 32, 64, 128, 192), 64, 0, False),
+    "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32, False),
+    "jde-small-hcf": ((16, 32, 64, 128, 192), 64, 32, True),
+    "jde-medium": ((24, 48, 96, 192, 256), 96, 0, False),
 }
 
 
 def build(arch: str, num_classes: int, reid_dim: int = 128) -> JDESmall:
-    widths, neck, hm_hidden = ARCHS[arch]
-    return JDESmall(num_classes, reid_dim, widths, neck, hm_hidden)
+    widths, neck, hm_hidden, fine = ARCHS[arch]
+    return JDESmall(num_classes, reid_dim, widths, neck, hm_hidden, fine)
 
 
 def _module_path(conv_output: str) -> str:
@@ -118,7 +131,7 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     ``model``: each conv gets the folded weight x sqrt(1 + eps) and its BatchNorm becomes
     mean 0, var 1, gamma 1, beta = the folded bias, which reproduces the ONNX exactly while
     the BatchNorm statistics stay frozen (train with :func:`freeze_batchnorm`).
-    A ``hm_context`` branch the file lacks keeps its initialisation (zero output).
+    A ``hm_context`` branch or ``fine`` skip the file lacks keeps its initialisation (zero output).
     Returns the head names whose shapes differ from ``model`` (left as initialised)."""
     import onnx
     import torch
@@ -133,13 +146,14 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     with torch.no_grad():
         for node in (n for n in graph.node if n.op_type == "Conv"):
             wname = node.input[1]
-            unfolded = wname.startswith(("model.heads.", "model.hm_context."))  # convs without BatchNorm
+            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine."))  # no BatchNorm
             name = wname[len("model."):-len(".weight")] if unfolded else _module_path(node.output[0])
             w, b = inits[node.input[1]].copy(), inits[node.input[2]].copy()
             conv = modules.get(name)
             if unfolded:
-                if name.startswith("hm_context.") and (conv is None or tuple(conv.weight.shape) != w.shape):
-                    raise ValueError(f"{path}: its hm context conv {name} {w.shape} does not fit this architecture")
+                if not name.startswith("heads.") and (conv is None or tuple(conv.weight.shape) != w.shape):
+                    what = "hm context" if name.startswith("hm_context.") else "stride-2 skip"
+                    raise ValueError(f"{path}: its {what} conv {name} {w.shape} does not fit this architecture")
                 if conv is None or tuple(conv.weight.shape) != w.shape:
                     skipped.append(name.split(".")[1])
                     continue

@@ -365,6 +365,49 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
     assert jde_arch_of(str(tmp_path / "junk.onnx")) == jde_arch_of("none") == "jde-small"
 
 
+def test_stride2_skip_starts_as_its_source_and_round_trips(tmp_path) -> None:
+    """jde-small-hcf from a jde-small-hc file: the same outputs (the skip conv is zero); a trained
+    skip moves every head and survives export -> load_folded_onnx; a jde-small-hc cannot take it."""
+    ort = pytest.importorskip("onnxruntime")
+    from amot_cli.detect.model_meta import ModelMeta
+    from export.arch import jde_arch_of
+    from export.jde_small import build, load_folded_onnx
+    from export.onnx_export import export_onnx
+
+    meta = ModelMeta(input_hw=(64, 96), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    torch.manual_seed(0)
+    hc = build("jde-small-hc", len(DEFAULT_CLASSES)).eval()
+    torch.nn.init.normal_(hc.hm_context[2].weight, std=0.05)
+    path = tmp_path / "hc.onnx"
+    export_onnx(hc, path, meta)
+    hcf = build("jde-small-hcf", len(DEFAULT_CLASSES))
+    assert load_folded_onnx(hcf, str(path)) == [] and not hcf.fine.weight.any()
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        a, b = hc(x), hcf.eval()(x)
+        np.testing.assert_allclose(b["wh"].numpy(), a["wh"].numpy(), atol=1e-5)
+        np.testing.assert_allclose(b["hm"].numpy(), a["hm"].numpy(), atol=1e-5)
+        torch.nn.init.normal_(hcf.fine.weight, std=0.05)
+        moved = hcf(x)
+    assert all(float((moved[k] - a[k]).abs().max()) > 1e-4 for k in ("hm", "wh", "reg", "id"))
+    out = tmp_path / "hcf.onnx"
+    export_onnx(hcf, out, meta)
+    again = build("jde-small-hcf", len(DEFAULT_CLASSES))
+    assert load_folded_onnx(again, str(out)) == []
+    with torch.no_grad():
+        np.testing.assert_allclose(again.eval()(x)["reg"].numpy(), moved["reg"].numpy(), atol=1e-4)
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    ref = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"images": x.numpy()})))
+    np.testing.assert_allclose(ref["wh"], moved["wh"].numpy(), atol=1e-4)
+    with pytest.raises(ValueError, match="stride-2 skip"):
+        load_folded_onnx(build("jde-small-hc", len(DEFAULT_CLASSES)), str(out))
+    assert jde_arch_of(str(out)) == "jde-small-hcf" and jde_arch_of(str(path)) == "jde-small-hc"
+    from amot_cli.commands.train_cmd import train  # the CLI lists the architectures without torch
+    from export.arch import arch_names
+
+    assert tuple(next(p for p in train.params if p.name == "arch").type.choices) == arch_names()
+
+
 def test_hm_context_rows_follow_the_class_names() -> None:
     from export.jde_small import build
     from export.train import transfer_hm
