@@ -12,10 +12,14 @@ asks:
   matching, so the counts are not ``detection_ap.py``'s miss causes);
 - **misplaced**: the best box has IoU 0.1-0.5; then whether that box's peak is in the object's
   centre cell or one off, and whether the box the model regresses *at the centre cell* would
-  have IoU >= 0.5 (so a peak in the right cell would have found it);
+  have IoU >= 0.5 (so a peak in the right cell would have found it); and whether an
+  off-centre peak's box fits another evaluated object of the class better (two objects
+  within one 3x3 peak window give one peak);
 - **none**: no box of its class with IoU >= 0.1 above 0.4.
 
-Of the found objects it also counts those found from a peak outside the centre cell. This is
+Of the found objects it also counts those found from a peak outside the centre cell, and over
+all objects how often the box regressed at the centre cell, and at each of the 4 cells next to
+it, has IoU >= 0.5 with the object (whatever the heatmap says there). This is
 what ``amot train --neighbour-box-weight`` acts on: a peak one cell off gives the object's box
 only if the regression there was trained to point back at the centre.
 
@@ -45,7 +49,9 @@ from benchmarks.common import model_labels  # noqa: E402
 from benchmarks.detection_ap import HIGH, load_frames  # noqa: E402
 
 COUNTS = ("objects", "found", "found off-centre", "misplaced", "misplaced, peak off-centre",
-          "misplaced, centre-cell box IoU >= 0.5", "none")
+          "misplaced off-centre, box fits a neighbour better", "misplaced, centre-cell box IoU >= 0.5", "none",
+          "centre-cell boxes IoU >= 0.5", "4-neighbour cells", "4-neighbour boxes IoU >= 0.5")
+STEPS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]])
 
 
 def boxes_at(cells_xy: np.ndarray, reg_2hw: np.ndarray, wh_2hw: np.ndarray, stride: int) -> np.ndarray:
@@ -77,6 +83,14 @@ def frame_counts(out: dict[str, np.ndarray], hm_sigmoid: bool, channel_of: dict[
         centre = np.c_[np.clip(((objs[:, 0] + objs[:, 2]) / 2 / stride).astype(int), 0, w - 1),
                        np.clip(((objs[:, 1] + objs[:, 3]) / 2 / stride).astype(int), 0, h - 1)]
         at_centre = np.diag(iou_xyxy(objs, boxes_at(centre, reg, wh, stride)))
+        c[(name, "centre-cell boxes IoU >= 0.5")] += int((at_centre >= 0.5).sum())
+        for step in STEPS:  # the boxes regressed one cell off each centre
+            cells = centre + step
+            inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+            if inside.any():
+                near = np.diag(iou_xyxy(objs[inside], boxes_at(cells[inside], reg, wh, stride)))
+                c[(name, "4-neighbour cells")] += int(inside.sum())
+                c[(name, "4-neighbour boxes IoU >= 0.5")] += int((near >= 0.5).sum())
         iou = iou_xyxy(objs, boxes) if len(boxes) else np.zeros((len(objs), 0))
         for i in range(len(objs)):
             c[(name, "objects")] += 1
@@ -89,6 +103,9 @@ def frame_counts(out: dict[str, np.ndarray], hm_sigmoid: bool, channel_of: dict[
             elif top >= 0.1:
                 c[(name, "misplaced")] += 1
                 c[(name, "misplaced, peak off-centre")] += off
+                # that box is another evaluated object's of the class: two objects, one peak
+                others = np.delete(iou[:, best], i)
+                c[(name, "misplaced off-centre, box fits a neighbour better")] += off and bool((others > top).any())
                 c[(name, "misplaced, centre-cell box IoU >= 0.5")] += bool(at_centre[i] >= 0.5)
             else:
                 c[(name, "none")] += 1

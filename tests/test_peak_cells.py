@@ -25,6 +25,17 @@ def test_peak_cells_hand_values() -> None:
     assert c[("pedestrian", "misplaced")] == 1 and c[("pedestrian", "misplaced, peak off-centre")] == 0
     assert c[("pedestrian", "misplaced, centre-cell box IoU >= 0.5")] == 0
     assert c[("pedestrian", "none")] == 1
+    assert c[("pedestrian", "misplaced off-centre, box fits a neighbour better")] == 0
+    # boxes regressed at the cells themselves: none at A's, B's and C's centre cells; of the
+    # 3 x 4 cells next to them (C's right and lower ones are off the map: 10), only A's right one
+    assert c[("pedestrian", "centre-cell boxes IoU >= 0.5")] == 0
+    assert c[("pedestrian", "4-neighbour cells")] == 10 and c[("pedestrian", "4-neighbour boxes IoU >= 0.5")] == 1
+    # D: a second pedestrian one cell left of A, centre (6, 10): A's peak and box are closer to A,
+    # so D is misplaced (IoU 4 x 16 / (2 x 128 - 64) = 1/3) from a peak that is A's
+    two = np.vstack([gt, [[2, 2, 10, 18]]])
+    c = frame_counts({"hm": hm, "reg": reg, "wh": wh}, True, {1: 0}, 4, two, np.array([1, 1, 1, 1]))
+    assert c[("pedestrian", "misplaced")] == 2 and c[("pedestrian", "misplaced, peak off-centre")] == 1
+    assert c[("pedestrian", "misplaced off-centre, box fits a neighbour better")] == 1
     # give B's centre cell the right size: it is found there, from its own cell
     wh[0, :, 3, 5] = (2, 2)
     c = frame_counts({"hm": hm, "reg": reg, "wh": wh}, True, {1: 0}, 4, gt, np.array([1, 1, 1]))
