@@ -74,9 +74,9 @@ def _init_path(init: str) -> Path:
 
 def jde_arch_of(init: str) -> str:
     """The JDE architecture ``--init`` holds (``amot train``'s default ``--arch``): a checkpoint's
-    recorded ``arch``; for an ONNX export the one whose neck width and ``hm`` context width
-    and whether it has the stride-2 skip match its weights; ``jde-small`` for ``none`` or a path that is not there (its error comes
-    from :func:`initialise`)."""
+    recorded ``arch``; for an ONNX export the one whose neck width, ``hm`` context width and
+    stride-2 skip (present or not) match its weights; ``jde-small`` for ``none`` or a path that
+    is not there (its error comes from :func:`initialise`)."""
     path = _init_path(init)
     if init == "none" or not path.is_file():
         return "jde-small"

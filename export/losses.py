@@ -95,6 +95,8 @@ def neighbour_targets(ind: Tensor, reg: Tensor, wh: Tensor, mask: Tensor, ignore
     (values in [-1, 2) instead of [0, 1)) and the size is the object's. A cell that is some
     object's centre cell, is ignored, or lies outside the map gets no target; a cell next to
     several centres serves the nearest (sub-cell distance, cell centre to box centre).
+    Tried once (models/README.md, section 10): the boxes there learnt, the AP did not rise,
+    because half of those off-centre peaks are a neighbouring object's.
 
     ind (B, K) flat centre cells; reg, wh (B, K, 2); mask (B, K) 1 = real object; ignore
     (B, H, W) 1 = ignored cell. Returns (B, 8K) cells, (B, 8K, 2) offsets, (B, 8K, 2) sizes and
