@@ -40,7 +40,7 @@ import numpy as np
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from amot_cli.detect.heads.centernet import peak_nms  # noqa: E402
+from amot_cli.detect.heads.centernet import cell_boxes, peak_nms  # noqa: E402
 from amot_cli.detect.model_meta import VISDRONE_NAME  # noqa: E402
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
 from amot_cli.metrics.detection import iou_xyxy  # noqa: E402
@@ -54,22 +54,18 @@ COUNTS = ("objects", "found", "found off-centre", "misplaced", "misplaced, peak 
 STEPS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]])
 
 
-def boxes_at(cells_xy: np.ndarray, reg_2hw: np.ndarray, wh_2hw: np.ndarray, stride: int) -> np.ndarray:
-    """(N, 2) integer cells x, y -> (N, 4) boxes x1 y1 x2 y2 in input px regressed there (``wh``
-    format: full width and height in cells)."""
-    x, y = cells_xy[:, 0], cells_xy[:, 1]
-    cx, cy = x + reg_2hw[0, y, x], y + reg_2hw[1, y, x]
-    w, h = wh_2hw[0, y, x], wh_2hw[1, y, x]
-    return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1) * stride
-
-
 def frame_counts(out: dict[str, np.ndarray], hm_sigmoid: bool, channel_of: dict[int, int], stride: int,
-                 gt_in_xyxy: np.ndarray, gt_classes: np.ndarray) -> Counter:
+                 gt_in_xyxy: np.ndarray, gt_classes: np.ndarray, wh_format: str = "wh") -> Counter:
     """One frame: outputs (batch 1) and its evaluated objects (N, 4) in input px -> counts per class."""
     hm = out["hm"][0] if hm_sigmoid else 1 / (1 + np.exp(-out["hm"][0]))
     peaks = peak_nms(np.ascontiguousarray(hm, np.float32))
-    reg, wh = out["reg"][0], out["wh"][0]
     h, w = hm.shape[1:]
+    reg, size = out["reg"][0].reshape(2, -1), out["wh"][0].reshape(out["wh"].shape[1], -1)
+
+    def boxes_at(cells_xy: np.ndarray) -> np.ndarray:
+        """(N, 2) cells x, y -> (N, 4) the boxes regressed there, input px (the decoder's rule)."""
+        return cell_boxes(cells_xy[:, 1] * w + cells_xy[:, 0], w, reg, size, wh_format) * stride
+
     c = Counter()
     for cat in np.unique(gt_classes):
         ch = channel_of.get(int(cat))
@@ -78,17 +74,17 @@ def frame_counts(out: dict[str, np.ndarray], hm_sigmoid: bool, channel_of: dict[
         name = VISDRONE_NAME[int(cat)]
         ys, xs = np.nonzero(peaks[ch] > HIGH)
         peak_xy = np.c_[xs, ys]
-        boxes = boxes_at(peak_xy, reg, wh, stride)
+        boxes = boxes_at(peak_xy)
         objs = gt_in_xyxy[gt_classes == cat]
         centre = np.c_[np.clip(((objs[:, 0] + objs[:, 2]) / 2 / stride).astype(int), 0, w - 1),
                        np.clip(((objs[:, 1] + objs[:, 3]) / 2 / stride).astype(int), 0, h - 1)]
-        at_centre = np.diag(iou_xyxy(objs, boxes_at(centre, reg, wh, stride)))
+        at_centre = np.diag(iou_xyxy(objs, boxes_at(centre)))
         c[(name, "centre-cell boxes IoU >= 0.5")] += int((at_centre >= 0.5).sum())
         for step in STEPS:  # the boxes regressed one cell off each centre
             cells = centre + step
             inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
             if inside.any():
-                near = np.diag(iou_xyxy(objs[inside], boxes_at(cells[inside], reg, wh, stride)))
+                near = np.diag(iou_xyxy(objs[inside], boxes_at(cells[inside])))
                 c[(name, "4-neighbour cells")] += int(inside.sum())
                 c[(name, "4-neighbour boxes IoU >= 0.5")] += int((near >= 0.5).sum())
         iou = iou_xyxy(objs, boxes) if len(boxes) else np.zeros((len(objs), 0))
@@ -124,7 +120,7 @@ def evaluate(model: str, frames, threads: int) -> dict:
         _, g = kept_outside_regions(np.zeros((0, 4)), gt, f.ignore_xywh)
         g &= f.visibility >= min_vis
         xyxy = np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]] * lb.ratio + [lb.pad_x, lb.pad_y, lb.pad_x, lb.pad_y]
-        total += frame_counts(out, meta.hm_sigmoid, channel_of, meta.stride, xyxy, f.classes[g])
+        total += frame_counts(out, meta.hm_sigmoid, channel_of, meta.stride, xyxy, f.classes[g], meta.wh_format)
     names = sorted({n for n, _ in total})
     return {"model": model, "counts": {n: {k: total[(n, k)] for k in COUNTS} for n in names}}
 

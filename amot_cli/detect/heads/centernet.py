@@ -29,6 +29,19 @@ def peak_nms(heat_chw: NDArray[np.float32]) -> NDArray[np.float32]:
     return np.where(pooled == heat_chw, heat_chw, 0.0).astype(np.float32, copy=False)
 
 
+def cell_boxes(cells: NDArray[np.intp], width: int, reg_2n: NDArray[np.float32], size_kn: NDArray[np.float32],
+               wh_format: str) -> NDArray[np.float32]:
+    """The box each cell regresses: (N,) flat cells of a map ``width`` cells wide, ``reg`` (2, H*W)
+    sub-cell centre offsets and ``wh`` (2|4, H*W) sizes -> (N, 4) x1 y1 x2 y2 in feature cells;
+    ``wh_format`` ``wh`` (full width, height) or ``ltrb`` (distances from the centre)."""
+    ys, xs = np.divmod(cells, width)
+    cx, cy = xs + reg_2n[0, cells], ys + reg_2n[1, cells]
+    size = size_kn[:, cells]
+    if wh_format == "ltrb":
+        return np.stack([cx - size[0], cy - size[1], cx + size[2], cy + size[3]], 1)
+    return np.stack([cx - size[0] / 2, cy - size[1] / 2, cx + size[0] / 2, cy + size[1] / 2], 1)
+
+
 def needed_outputs(meta: ModelMeta, graph_outputs: list[str]) -> tuple[str, ...]:
     """The outputs this family reads (``id`` aside); AmotError naming any the graph lacks."""
     missing = [n for n in OUTPUTS + (("id",) if meta.contract < 2 else ()) if n not in graph_outputs]
@@ -59,16 +72,10 @@ def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterb
     cand = cand[np.argsort(-peaks[cand], kind="stable")]
     scores = peaks[cand]
     channel, cell = np.divmod(cand, h * w)
-    ys, xs = np.divmod(cell, w)
     reg = outputs["reg"][0].reshape(2, -1).astype(np.float32, copy=False)
-    size = outputs["wh"][0].reshape(outputs["wh"].shape[1], -1)[:, cell]
-    cx, cy = xs + reg[0, cell], ys + reg[1, cell]
-    if meta.wh_format == "ltrb":
-        x1, y1, x2, y2 = cx - size[0], cy - size[1], cx + size[2], cy + size[3]
-    else:
-        x1, y1, x2, y2 = cx - size[0] / 2, cy - size[1] / 2, cx + size[0] / 2, cy + size[1] / 2
+    size = outputs["wh"][0].reshape(outputs["wh"].shape[1], -1)
     s = meta.stride
-    corners = np.stack([x1 * s, y1 * s, x2 * s, y2 * s], 1).reshape(-1, 2, 2)
+    corners = (cell_boxes(cell, w, reg, size, meta.wh_format) * s).reshape(-1, 2, 2)
     boxes = lb.input_to_image(corners).reshape(-1, 4)
     # not clipped to the image: FairMOT's ctdet_post_process does not clip either (the GFL and
     # YOLO families clip, as their reference post-processing does); degenerate boxes dropped
