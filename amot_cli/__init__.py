@@ -32,12 +32,12 @@ _EXPORTS = {
 }
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
-if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
-    from amot_cli.detect.onnx_model import Detector, resolve_model
-    from amot_cli.detections import Detections, ReidFrame
-    from amot_cli.errors import AmotError
-    from amot_cli.tracking.config import TrackerConfig
-    from amot_cli.tracking.tracker import TrackedObjects, Tracker
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs (``X as X`` marks a re-export)
+    from amot_cli.detect.onnx_model import Detector as Detector, resolve_model as resolve_model
+    from amot_cli.detections import Detections as Detections, ReidFrame as ReidFrame
+    from amot_cli.errors import AmotError as AmotError
+    from amot_cli.tracking.config import TrackerConfig as TrackerConfig
+    from amot_cli.tracking.tracker import TrackedObjects as TrackedObjects, Tracker as Tracker
 
 
 def __getattr__(name: str) -> Any:

@@ -32,9 +32,9 @@ def draw_gaussian(heatmap: NDArray[np.float32], cx: int, cy: int, radius: int) -
     ys, xs = np.ogrid[-radius:radius + 1, -radius:radius + 1]
     g = np.exp(-(xs * xs + ys * ys) / (2 * sigma * sigma)).astype(np.float32)
     h, w = heatmap.shape
-    l, r = min(cx, radius), min(w - cx, radius + 1)
-    t, b = min(cy, radius), min(h - cy, radius + 1)
-    if l + r <= 0 or t + b <= 0:
+    left, right = min(cx, radius), min(w - cx, radius + 1)  # cells kept each side of the centre
+    top, bottom = min(cy, radius), min(h - cy, radius + 1)
+    if left + right <= 0 or top + bottom <= 0:
         return
-    patch = heatmap[cy - t:cy + b, cx - l:cx + r]
-    np.maximum(patch, g[radius - t:radius + b, radius - l:radius + r], out=patch)
+    patch = heatmap[cy - top:cy + bottom, cx - left:cx + right]
+    np.maximum(patch, g[radius - top:radius + bottom, radius - left:radius + right], out=patch)
