@@ -176,6 +176,24 @@ def test_unreachable_stream_and_camera_fail_in_one_line(model: Path, tmp_path: P
     assert err[2] == "amot: error: all 2 sources failed"
 
 
+@pytest.mark.parametrize("url, why", [("rtsp://host:abc/x", "Port could not be cast"),
+                                       ("rtsp://host:70000/x", "Port out of range"),
+                                       ("rtsp://[::1/x", "Invalid IPv6 URL")])
+def test_malformed_stream_url_is_one_line(model: Path, tmp_path: Path, capsys, url: str, why: str) -> None:
+    assert run_amot(["track", url, "--model", model, "-o", tmp_path / "o", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"amot: error: {url}: bad stream URL") and why in err[0]
+
+
+def test_unwritable_jsonl_is_one_line(model: Path, tmp_path: Path, capsys) -> None:
+    (tmp_path / "a-file").write_text("")
+    video = REPO / "samples" / "synth-uav-s1-00.mp4"
+    assert run_amot(["track", video, "--model", model, "-o", tmp_path / "o", "--quiet",
+                     "--jsonl", tmp_path / "a-file" / "x.jsonl"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("amot: error: cannot write --jsonl ")
+
+
 def test_stream_inputs_are_recognised() -> None:
     for text in ("rtsp://cam.local:554/live", "http://127.0.0.1:8080/x.ts", "udp://127.0.0.1:5000",
                  "tcp://127.0.0.1:9", "/dev/video0", "camera:2", "SRT://host:1"):

@@ -131,3 +131,13 @@ def test_synth_refuses_to_overwrite(tmp_path: Path, capsys) -> None:
     args = ["synth", str(tmp_path), "--frames", "2", "--size", "320x192", "--quiet"]
     assert run_amot(args) == 0
     assert run_amot(args) == 2 and "--overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("preset", ["easy", "uav", "hard"])
+@pytest.mark.parametrize("size", [(64, 64), (160, 120), (256, 144)])
+def test_smallest_sizes_make_scenes(preset: str, size: tuple[int, int]) -> None:
+    """Every size --size accepts makes a scene: a world too small for the road spacing gets
+    one road across it, and parking lots (hard) need a horizontal road (these seeds had none)."""
+    for seed in range(3):
+        frames = list(iter_sequence(preset, seed, 2, size))
+        assert len(frames) == 2

@@ -86,6 +86,16 @@ def test_frame_stride_max_frames_visdrone_no_video(data: Path, model: Path, tmp_
     assert json.loads((out / "summary.json").read_text())["tracker_config"]["amc"] is False
 
 
+@pytest.mark.parametrize("conf, low", [("0.3", 0.2), ("0.1", 0.1)])
+def test_conf_sets_the_high_stage_and_caps_the_low_one(data: Path, model: Path, tmp_path: Path,
+                                                       conf: str, low: float) -> None:
+    out = tmp_path / "o"
+    assert run_amot(["track", data / "seqs" / "synth-uav-s4-01.mp4", "--model", model, "-o", out, "--quiet",
+                     "--max-frames", "2", "--no-save-video", "--conf", conf]) == 0
+    cfg = json.loads((out / "summary.json").read_text())["tracker_config"]
+    assert cfg["high_thresh"] == cfg["new_track_thresh"] == float(conf) and cfg["low_thresh"] == low
+
+
 def test_batch_with_broken_inputs_keeps_going(data: Path, model: Path, tmp_path: Path, capsys) -> None:
     batch = tmp_path / "batch"
     batch.mkdir()

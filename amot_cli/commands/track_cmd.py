@@ -33,13 +33,16 @@ def _tracker_config(config_file: str | None, preset: str, no_amc: bool, no_mtc: 
         overrides["mtc"] = False
     if conf is not None:
         overrides["high_thresh"] = overrides["new_track_thresh"] = conf
+        # the low stage takes scores in [low, conf): a conf below the low threshold lowers it too
+        overrides["low_thresh"] = min(overrides["low_thresh"], conf)
     return TrackerConfig.from_dict(overrides)
 
 
 def _evaluate(results, sources, written_fmt: str, gates, echo) -> tuple[dict, list[str]]:
     """Evaluate what was written: each tracked sequence's result file, read back, against its
-    ground truth on the frames that were tracked (the numbers ``amot eval GT <seq>.txt``
-    gives). Prints the tables; returns (summary.json's ``evaluation``, failed gate lines)."""
+    ground truth on the frames that were tracked (with every frame tracked, the numbers
+    ``amot eval GT <seq>.txt`` gives; with --max-frames or --frame-stride, the untracked
+    frames are left out rather than counted as misses). Prints the tables; returns (summary.json's ``evaluation``, failed gate lines)."""
     import numpy as np
 
     from amot_cli.io.mot_text import read_mot, read_visdrone
@@ -114,10 +117,11 @@ def _ray_runner(address: str, workers: int, live: bool, jsonl: str | None):
 @click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/track/exp, or the next free expN).")
 @click.option("--model", default=None,
-              help="Contract ONNX model file, or a bundled model name (synth; default: the "
-                   "bundled amot-synth-s int8 model).")
+              help="Contract ONNX model file, or a bundled model name (coco, the default: the "
+                   "COCO NanoDet int8 model for real footage; synth: amot-synth-s int8; synth-fp32).")
 @click.option("--conf", type=click.FloatRange(0, 1), default=None,
-              help="Detection score for the high-confidence stage and new tracks (default 0.4).")
+              help="Detection score for the high-confidence stage and new tracks (default 0.4); "
+                   "below the low stage's threshold (0.2) it lowers that too.")
 @click.option("--input-size", default=None,
               help="Network input WIDTHxHEIGHT, e.g. 672x384 (default: the model's).")
 @click.option("--classes", default=None,

@@ -24,6 +24,7 @@ from typing import IO, TYPE_CHECKING
 import numpy as np
 
 from amot_cli.detect.model_meta import VISDRONE_NAME
+from amot_cli.errors import AmotError
 from amot_cli.io.mot_text import MotTable, format_result_rows
 
 if TYPE_CHECKING:
@@ -38,8 +39,11 @@ def open_jsonl(target: str, truncate: bool) -> IO[str]:
     if target == "-":
         return sys.stdout
     path = Path(target)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return open(path, "w" if truncate else "a", encoding="utf-8", buffering=1)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return open(path, "w" if truncate else "a", encoding="utf-8", buffering=1)
+    except OSError as exc:
+        raise AmotError(f"cannot write --jsonl {target}: {exc.strerror or exc}") from None
 
 
 class FrameSink:

@@ -235,8 +235,14 @@ def open_stream(text: str, options: StreamOptions | None = None) -> StreamSource
     """A live source for ``text`` (see :func:`is_live_input`); nothing is connected yet."""
     if not is_live_input(text):
         raise AmotError(f"{text}: not a stream URL ({', '.join(STREAM_SCHEMES)}), /dev/videoN or camera:N")
-    if _SCHEME.match(text) and not urlsplit(text).hostname and not text.lower().startswith("udp://@"):
-        raise AmotError(f"{text}: stream URL without a host")
+    if _SCHEME.match(text):
+        try:
+            parts = urlsplit(text)
+            _ = parts.port  # parsing the port is what raises for "host:abc" or "host:70000"
+        except ValueError as exc:
+            raise AmotError(f"{text}: bad stream URL ({exc})") from None
+        if not parts.hostname and not text.lower().startswith("udp://@"):
+            raise AmotError(f"{text}: stream URL without a host")
     name = stream_name(text)
     return StreamSource(name=name, path=Path(name), kind="stream", fps=30.0, num_frames=None, size=None,
                         url=text, options=options or StreamOptions())

@@ -65,7 +65,7 @@ class SyntheticScene:
         """VisDrone-style ignored regions: parking lots beside roads, world px (x1 y1 x2 y2)."""
         lots = []
         ppm, ww = self.cfg.px_per_m, self.world_wh[0]
-        for _ in range(self.cfg.num_ignore_regions):
+        for _ in range(self.cfg.num_ignore_regions if self.roads.h_roads else 0):  # lots sit beside h roads
             c, n = self.roads.h_roads[int(self.rng.integers(len(self.roads.h_roads)))]
             y1 = c + self.roads.half_width(n) + self.roads.sidewalk_px + 2 * ppm
             x1 = self.rng.uniform(0.2, 0.6) * ww

@@ -58,7 +58,10 @@ def build_roads(world_wh: tuple[int, int], cfg: SceneConfig, rng: np.random.Gene
         return roads
 
     w, h = world_wh
-    return RoadGrid(axis_roads(h), axis_roads(w), lane_px, sw_px)
+    h_roads, v_roads = axis_roads(h), axis_roads(w)
+    if not h_roads and not v_roads:  # a world too small for the spacing (small --size): one road across it
+        h_roads = [(h / 2, 1)]
+    return RoadGrid(h_roads, v_roads, lane_px, sw_px)
 
 
 def paint_ground(world_wh: tuple[int, int], roads: RoadGrid, rng: np.random.Generator) -> NDArray[np.uint8]:
