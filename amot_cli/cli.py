@@ -91,3 +91,9 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.echo(f"amot: interrupted ({signal_name()})", err=True)
         sys.exit(exit_code())
+    except OSError as exc:  # the file system said no where no check foresaw it (disk full, permissions)
+        if debug:
+            traceback.print_exc()
+        where = f"{exc.filename}: " if exc.filename else ""
+        click.echo(f"amot: error: {where}{exc.strerror or exc}", err=True)
+        sys.exit(2)

@@ -34,7 +34,7 @@ def test_eval_min_gates(tmp_path: Path, capsys) -> None:
     assert run_amot(args + ["--min", f"hota={high}", "--min", "IDF1=99", "--max", "IDs=13",
                             "--min", "MOTA=1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("amot: error: below the required metrics: ")
+    assert len(err) == 1 and err[0].startswith("amot: error: gates failed: ")
     assert f"HOTA {hota:.3f} < {high:g} (--min)" in err[0]
     assert "IDF1" in err[0] and "IDs 14 > 13 (--max)" in err[0] and "MOTA" not in err[0]
     for bad, needle in (("HOTA", "expected METRIC=VALUE"), ("HOTO=3", "unknown metric 'HOTO'"),

@@ -87,6 +87,41 @@ def test_contract2_bad_metadata_is_one_line_error(change: dict, needle: str) -> 
     assert str(err.value).startswith("m.onnx: bad amot metadata: ") and "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize("key, value, needle", [
+    ("amot.input_size", "0x0", "amot.input_size must be positive, not 0x0"),
+    ("amot.classes", '"car"', "amot.classes must be a JSON list of class names"),
+    ("amot.classes", "[]", "amot.classes must be a JSON list of class names"),
+    ("amot.input_std", "[0, 0, 0]", "amot.input_std values must be positive"),
+    ("amot.hm_sigmoid", "yes", "amot.hm_sigmoid must be true or false, not 'yes'"),
+    ("amot.stride", "0", "amot.stride must be a positive integer, not 0"),
+])
+def test_contract1_bad_values_are_one_line_errors(key: str, value: str, needle: str) -> None:
+    props = ModelMeta(input_hw=(64, 96), classes=("pedestrian", "car")).to_props()
+    props[key] = value
+    with pytest.raises(AmotError, match=needle) as err:
+        ModelMeta.from_props(props, "m.onnx")
+    assert str(err.value).startswith("m.onnx: bad amot metadata: ") and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("key, value, needle", [
+    ("amot.classes", '["pedestrian"]', "output 'hm' has 2 channels but the metadata says 1"),
+    ("amot.classes", '["pedestrian", "car", "van"]', "output 'hm' has 2 channels but the metadata says 3"),
+    ("amot.reid_dim", "128", "output 'id' has 8 channels but the metadata says 128"),
+    ("amot.wh_format", "ltrb", "output 'wh' has 2 channels but the metadata says 4"),
+])
+def test_metadata_contradicting_the_outputs_fails_at_load(tmp_path: Path, key: str, value: str, needle: str) -> None:
+    import onnx
+
+    path = make_contract_model(tmp_path / "m.onnx")
+    model = onnx.load(str(path))
+    for prop in model.metadata_props:
+        if prop.key == key:
+            prop.value = value
+    onnx.save(model, str(path))
+    with pytest.raises(AmotError, match=needle):
+        OnnxDetector(path, threads=1)
+
+
 def test_id_output_needs_a_stride(tmp_path: Path) -> None:
     props = base_props((32, 32), ("car",), "yolo", {})
     outs = {"output": np.zeros((1, 5, 4), np.float32), "id": np.zeros((1, 2, 4, 4), np.float32)}

@@ -141,3 +141,19 @@ def test_smallest_sizes_make_scenes(preset: str, size: tuple[int, int]) -> None:
     for seed in range(3):
         frames = list(iter_sequence(preset, seed, 2, size))
         assert len(frames) == 2
+
+
+def test_unforeseen_os_error_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
+    """The entry point's last guard: a file-system error no check foresaw (here a full disk while
+    writing) is one line naming the file, exit code 2, no traceback."""
+    import errno
+
+    import amot_cli.synth.writer as writer
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "o" / "img1" / "000001.jpg"))
+
+    monkeypatch.setattr(writer, "write_sequences", full_disk)
+    assert run_amot(["synth", tmp_path / "o", "--frames", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"amot: error: {tmp_path / 'o' / 'img1' / '000001.jpg'}: No space left on device"]

@@ -160,7 +160,12 @@ class ModelMeta:
 
         try:
             h, w = (int(v) for v in get("amot.input_size").lower().split("x"))
-            classes = tuple(json.loads(get("amot.classes")))
+            if h <= 0 or w <= 0:
+                raise ValueError(f"amot.input_size must be positive, not {h}x{w}")
+            names = json.loads(get("amot.classes"))
+            if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+                raise ValueError("amot.classes must be a JSON list of class names")
+            classes = tuple(names)
             head = props.get("amot.head", "centernet").strip().lower()
             centernet = head == "centernet"
             wh_format = get("amot.wh_format") if centernet else props.get("amot.wh_format", "wh")
@@ -173,6 +178,18 @@ class ModelMeta:
             std = tuple(float(v) for v in json.loads(get("amot.input_std")))
             if len(mean) != 3 or len(std) != 3:
                 raise ValueError("amot.input_mean and amot.input_std need 3 values")
+            if not all(v > 0 for v in std):
+                raise ValueError(f"amot.input_std values must be positive, not {list(std)}")
+            sigmoid = (get("amot.hm_sigmoid") if centernet else props.get("amot.hm_sigmoid", "true")).strip().lower()
+            if sigmoid not in ("true", "false"):
+                raise ValueError(f"amot.hm_sigmoid must be true or false, not {sigmoid!r}")
+            stride = int(get("amot.stride") if centernet else props.get("amot.stride", "0"))
+            if stride < (1 if centernet else 0):
+                raise ValueError(f"amot.stride must be a positive integer, not {stride}")
+            reid_dim = int(get("amot.reid_dim") if centernet else props.get("amot.reid_dim", "0"))
+            scale = float(get("amot.input_scale"))
+            if reid_dim < 0 or scale <= 0:
+                raise ValueError("amot.reid_dim must be >= 0 and amot.input_scale > 0")
             contract = int(get("amot.contract"))
             v2 = [k for k in props if k in CONTRACT2_KEYS
                   or any(k.startswith(f"amot.{f}.") for f in FAMILY_PARAMS)]
@@ -182,16 +199,15 @@ class ModelMeta:
             return cls(
                 input_hw=(h, w),
                 classes=classes,
-                stride=int(get("amot.stride") if centernet else props.get("amot.stride", "0")),
-                hm_sigmoid=(get("amot.hm_sigmoid") if centernet else props.get("amot.hm_sigmoid", "true"))
-                .strip().lower() == "true",
+                stride=stride,
+                hm_sigmoid=sigmoid == "true",
                 wh_format=wh_format,
                 channel_order=order,
-                input_scale=float(get("amot.input_scale")),
+                input_scale=scale,
                 input_mean=mean,  # type: ignore[arg-type]
                 input_std=std,  # type: ignore[arg-type]
                 pad_value=float(get("amot.pad_value")),
-                reid_dim=int(get("amot.reid_dim") if centernet else props.get("amot.reid_dim", "0")),
+                reid_dim=reid_dim,
                 source=props.get("amot.source", ""),
                 contract=contract,
                 extra={k: v for k, v in props.items() if not k.startswith("amot.")},

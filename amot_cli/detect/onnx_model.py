@@ -178,6 +178,13 @@ class OnnxDetector:
             raise AmotError(f"{path}: the model has an 'id' output but neither amot.id_stride "
                             "nor amot.stride")
         self.output_names = list(needed) + (["id"] if self.has_appearance else [])
+        check = getattr(self.head, "check_channels", None)  # fail at load, not on every frame
+        if check is not None:
+            shapes = {o.name: o.shape[1] if len(o.shape) > 1 else None for o in self.session.get_outputs()}
+            try:
+                check(self.meta, shapes)
+            except AmotError as exc:
+                raise AmotError(f"{path}: {exc}") from None
         inputs = self.session.get_inputs()
         if len(inputs) != 1 or inputs[0].name != "images":
             raise AmotError(f"{path}: the model must have one input named 'images'")

@@ -86,4 +86,4 @@ def check_gates(gates: list[Gate], metrics: dict[str, Any], label: str = "") -> 
 def enforce(gates: list[Gate], failures: list[str]) -> None:
     """Raise :class:`GateFailed` (one line) when any gate failed."""
     if failures:
-        raise GateFailed("below the required metrics: " + "; ".join(failures))
+        raise GateFailed("gates failed: " + "; ".join(failures))

@@ -8,6 +8,7 @@ tracks a sequence and ignores signals while idle (:func:`amot_cli.signals.worker
 from __future__ import annotations
 
 import concurrent.futures as cf
+from concurrent.futures.process import BrokenProcessPool
 import multiprocessing as mp
 import os
 import signal
@@ -83,7 +84,10 @@ class LocalRunner:
         try:
             for fut in cf.as_completed(futures):
                 reported.add(fut)
-                res, reason = fut.result()
+                try:
+                    res, reason = fut.result()
+                except BrokenProcessPool as exc:  # a worker killed (OOM, signal): each
+                    res, reason = None, f"worker process died ({exc})"  # unfinished source fails
                 done(futures[fut], res, reason, {})
                 if res is not None and res.status == "stopped":
                     raise KeyboardInterrupt

@@ -50,6 +50,21 @@ def needed_outputs(meta: ModelMeta, graph_outputs: list[str]) -> tuple[str, ...]
     return OUTPUTS
 
 
+def check_channels(meta: ModelMeta, channels: dict[str, int | str | None]) -> None:
+    """AmotError when an output's channel count (``channels``: output name -> its dim 1, a str or
+    None when the graph leaves it symbolic) contradicts the metadata: ``hm`` has one channel per
+    ``amot.classes`` name, ``wh`` 2 or 4 by ``amot.wh_format``, ``reg`` 2, ``id`` ``amot.reid_dim``."""
+    expected = {"hm": (len(meta.classes), "amot.classes names"),
+                "wh": (4 if meta.wh_format == "ltrb" else 2, f"amot.wh_format={meta.wh_format}"),
+                "reg": (2, "a centre offset")}
+    if meta.reid_dim:
+        expected["id"] = (meta.reid_dim, "amot.reid_dim")
+    for name, (want, why) in expected.items():
+        got = channels.get(name)
+        if isinstance(got, int) and got != want:
+            raise AmotError(f"output '{name}' has {got} channels but the metadata says {want} ({why})")
+
+
 def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterbox,
            image_hw: tuple[int, int], min_score: float = 0.1, top_k: int = 200,
            class_mask: NDArray[np.bool_] | None = None) -> tuple[Detections, ReidFrame | None]:
@@ -58,6 +73,7 @@ def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterb
     image_hw: (H, W) of the original frame (unused: CenterNet boxes are not clipped). class_mask: (C,) bool of hm channels
     to keep (None = all); classes that map to no VisDrone id (contract 2) are never kept.
     """
+    check_channels(meta, {name: out.shape[1] for name, out in outputs.items()})
     hm = outputs["hm"][0]
     if not meta.hm_sigmoid:
         hm = 1.0 / (1.0 + np.exp(-hm))
