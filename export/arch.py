@@ -18,6 +18,7 @@ from torch import nn
 
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.errors import AmotError
+from export.checkpoint import read_run_checkpoint, state_mismatch
 from export.jde_small import ARCHS as JDE_ARCHS
 from export.jde_small import build, count_parameters, load_folded_onnx
 
@@ -60,6 +61,9 @@ def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_clas
     for branch in ("hm_context.", "fine."):  # zero-output branches the source lacks
         if not any(k.startswith(branch) for k in state):
             state = {**state, **{k: v for k, v in own.items() if k.startswith(branch)}}
+    problems = state_mismatch(model, state)
+    if problems:
+        raise AmotError(problems)
     model.load_state_dict(state)
     return copied
 
@@ -116,14 +120,15 @@ def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool
             raise AmotError(f"--init {path}: not an export of {cfg.arch} ({exc})") from None
         state, frozen = src.state_dict(), True
     else:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-        state = ck.get("model", ck)
+        ck = read_run_checkpoint(path, f"--init {path}")
+        state = ck["model"]
         src_classes = list(ck.get("classes", cfg.classes))
         frozen = bool(ck.get("bn_frozen", False))
     try:
         copied = transfer_hm(model, state, src_classes, cfg.classes)
-    except RuntimeError as exc:
-        raise AmotError(f"--init {path}: weights do not fit --arch {cfg.arch}: {str(exc).splitlines()[0]}") from None
+    except (AmotError, RuntimeError) as exc:  # RuntimeError: hm rows of another width
+        raise AmotError(f"--init {path}: weights do not fit --arch {cfg.arch}: "
+                        f"{str(exc).splitlines()[0]}") from None
     echo(f"init from {path}: hm rows copied for {', '.join(copied) or 'no class'}"
          + ("; BatchNorm statistics frozen (folded weights)" if frozen else ""))
     return frozen

@@ -93,21 +93,49 @@ def _listing(title: str, items: list[str]) -> str:
     return f"{len(items)} {title} ({shown})"
 
 
-def apply_state_dict(model: nn.Module, state: Mapping[str, Tensor], where: str) -> None:
-    """Load ``state`` strictly into ``model``; any mismatch raises one AmotError naming the
-    first few missing keys, unexpected keys and shape mismatches, with counts."""
+def state_mismatch(model: nn.Module, state: Mapping[str, Tensor]) -> str:
+    """'' when ``state`` fits ``model`` key for key and shape for shape; else one line naming
+    the first few missing keys, unexpected keys and shape mismatches, with counts."""
     own = model.state_dict()
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
     shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
-              for k in own if k in state and state[k].shape != own[k].shape]
-    problems = [_listing(t, items) for t, items in (("missing keys", missing),
-                                                    ("unexpected keys", unexpected),
-                                                    ("shape mismatches", shapes)) if items]
+              for k in own if k in state and hasattr(state[k], "shape") and state[k].shape != own[k].shape]
+    return "; ".join(_listing(t, items) for t, items in (("missing keys", missing),
+                                                         ("unexpected keys", unexpected),
+                                                         ("shape mismatches", shapes)) if items)
+
+
+def apply_state_dict(model: nn.Module, state: Mapping[str, Tensor], where: str,
+                     arch: str = "the DLA-34 architecture") -> None:
+    """Load ``state`` strictly into ``model``; a mismatch raises one AmotError (:func:`state_mismatch`)."""
+    problems = state_mismatch(model, state)
     if problems:
-        raise AmotError(f"{where} does not match the DLA-34 architecture: "
-                        + "; ".join(problems))
+        raise AmotError(f"{where} does not match {arch}: {problems}")
     model.load_state_dict(state, strict=True)
+
+
+def read_run_checkpoint(path: str | Path, what: str) -> dict[str, Any]:
+    """An ``amot train`` checkpoint (``last.pt``/``best.pt``: a dict with ``model``, the state
+    dict, and the run's ``arch``, ``classes``, ``step``...) or a bare state dict (returned as
+    ``{"model": it}``). ``what`` names the file in the one-line AmotError for anything else
+    (a damaged or foreign file). Unpickles arbitrary objects: only load files you trust."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obj: Any = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any failure means "not a checkpoint"
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise AmotError(f"{what}: {path} is not a readable torch checkpoint ({first[:160]})") from None
+    if isinstance(obj, Mapping) and isinstance(obj.get("model"), Mapping):
+        ck = dict(obj)
+    elif isinstance(obj, Mapping) and obj and all(isinstance(v, Tensor) for v in obj.values()):
+        ck = {"model": dict(obj)}
+    else:
+        raise AmotError(f"{what}: {path} is not an amot train checkpoint (no 'model' state dict)")
+    if not all(isinstance(v, Tensor) for v in ck["model"].values()):
+        raise AmotError(f"{what}: {path} is not an amot train checkpoint (its 'model' holds non-tensors)")
+    return ck
 
 
 def load_checkpoint(path: str | Path, heads: Mapping[str, int] | None = None,

@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from amot_cli.detect.model_meta import VISDRONE_CATEGORY
 from amot_cli.errors import AmotError
 from export.arch import get_arch, initialise, transfer_hm  # noqa: F401 - the JDE init, re-exported
+from export.checkpoint import apply_state_dict, read_run_checkpoint
 from export.datasets import DataSource, SynthSource, open_data_dir
 from export.jde_small import DEFAULT_CLASSES, count_parameters, freeze_batchnorm
 from export.pairs import PairSampler, SamplerConfig
@@ -158,23 +159,33 @@ def run_training(cfg: TrainConfig, echo: Callable[[str], None] = print) -> dict:
     device = torch.device(cfg.device)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    for d in cfg.data:  # annotation errors surface here, as one line, not from a worker
-        open_data_dir(d, cfg.mot_classes)
+    for d in [*cfg.data, *cfg.val]:  # annotation errors surface here, as one line, not from a worker
+        open_data_dir(d, cfg.mot_classes)  # or at the first validation
+    if not cfg.data and cfg.synth_ratio is not None and cfg.synth_ratio <= 0:
+        raise AmotError("nothing to train on: give --data DIR or a positive --synth-ratio")
     steps_total = total_steps(cfg)
-    cfg.out.mkdir(parents=True, exist_ok=True)
     model = arch.build(cfg)
     crit = arch.criterion(cfg, model)
     last, best = cfg.out / "last.pt", cfg.out / "best.pt"
     step, elapsed_before, best_score, ck = 0, 0.0, -1.0, None
-    if cfg.resume and last.exists():
-        ck = torch.load(last, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
+    if cfg.resume:
+        if not last.is_file():
+            raise AmotError(f"--resume: {last} does not exist (nothing to continue)")
+        ck = read_run_checkpoint(last, "--resume")
+        if ck.get("arch", cfg.arch) != cfg.arch:
+            raise AmotError(f"--resume: {last} is a {ck['arch']} run; resume it with --arch {ck['arch']}")
+        apply_state_dict(model, ck["model"], f"--resume: {last}", f"--arch {cfg.arch}")
         crit.load_state_dict(ck["loss"])
         step, elapsed_before = ck["step"], float(ck.get("elapsed_s", 0.0))
         best_score, bn_frozen = float(ck.get("best_score", -1.0)), bool(ck.get("bn_frozen", False))
         echo(f"resumed {last} at step {step}")
     else:
+        stale = [p.name for p in (last, best, cfg.out / "train.log") if p.exists()]
+        if stale:
+            raise AmotError(f"--out {cfg.out} already holds a run ({', '.join(stale)}): give --resume to "
+                            "continue it, or another --out")
         bn_frozen = arch.initialise(cfg, model, echo)
+    cfg.out.mkdir(parents=True, exist_ok=True)  # only once the run is set up: a failed start leaves nothing
     if cfg.freeze == "backbone":
         for p in arch.backbone(model):
             p.requires_grad_(False)

@@ -58,6 +58,65 @@ def test_bad_options_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureF
     assert "--other-class-among: boat not among the classes" in capsys.readouterr().err
 
 
+def _fake_run(out: Path, arch: str) -> None:
+    import torch
+
+    out.mkdir()
+    torch.save({"model": {"x": torch.zeros(2)}, "arch": arch, "loss": {}}, out / "last.pt")
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("device", "--device foo: expected cpu, cuda or cuda:N"),
+    ("portrait", "--crop 256x448: sizes are WIDTHxHEIGHT, so this is 256 wide and 448 high (portrait); did you mean 448x256?"),
+    ("no data", "nothing to train on: give --data DIR or a positive --synth-ratio"),
+    ("text init", "is not a readable torch checkpoint"),
+    ("tensor init", "tensor.pt is not an amot train checkpoint (no 'model' state dict)"),
+    ("resume nothing", "--resume: {out}/last.pt does not exist (nothing to continue)"),
+    ("resume damaged", "--resume: {out}/last.pt is not a readable torch checkpoint"),
+    ("resume foreign", "--resume: {out}/last.pt does not match --arch jde-small-hc: 138 missing keys (stem.0.weight"),
+    ("resume other arch", "--resume: {out}/last.pt is a jde-medium run; resume it with --arch jde-medium"),
+    ("old run", "--out {out} already holds a run (last.pt): give --resume to continue it, or another --out"),
+])
+def test_bad_runs_fail_before_training_in_one_line(tmp_path: Path, capsys, case: str, needle: str) -> None:
+    """Each mistake is one line and exit 2 before a step is taken; a failed fresh start leaves no
+    run folder behind."""
+    import torch
+
+    out = tmp_path / "r"
+    args = ["train", "--out", out, "--steps", "1"]
+    if case == "device":
+        args += ["--device", "foo"]
+    elif case == "portrait":
+        args += ["--crop", "256x448"]
+    elif case == "no data":
+        args += ["--synth-ratio", "0"]
+    elif case == "text init":
+        (tmp_path / "bad.pt").write_text("garbage")
+        args += ["--init", tmp_path / "bad.pt"]
+    elif case == "tensor init":
+        torch.save(torch.zeros(3), tmp_path / "tensor.pt")
+        args += ["--init", tmp_path / "tensor.pt"]
+    elif case == "resume nothing":
+        args += ["--resume"]
+    elif case == "resume damaged":
+        out.mkdir()
+        (out / "last.pt").write_text("x")
+        args += ["--resume"]
+    elif case == "resume foreign":
+        _fake_run(out, "jde-small-hc")
+        args += ["--resume"]
+    elif case == "resume other arch":
+        _fake_run(out, "jde-medium")
+        args += ["--resume", "--arch", "jde-small"]
+    elif case == "old run":
+        _fake_run(out, "jde-small-hc")
+    assert run_amot(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("amot: error: ") and needle.format(out=out) in err[0], err
+    if "resume" not in case and case != "old run":
+        assert not out.exists()
+
+
 HIDE_TORCH = """
 import importlib.abc, sys
 class Hide(importlib.abc.MetaPathFinder):

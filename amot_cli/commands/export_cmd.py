@@ -30,10 +30,7 @@ def parse_hw(text: str) -> tuple[int, int]:
     """``--input WIDTHxHEIGHT`` ('1088x608', amot's one size convention) -> (H, W) = (608, 1088);
     both multiples of 32 (the DLA-34 output stride); portrait sizes are refused as the
     HEIGHTxWIDTH mistake."""
-    w, h = parse_wh(text.replace("×", "x"), "--input", multiple_of=32)
-    if h > w:
-        raise AmotError(f"--input {text}: sizes are WIDTHxHEIGHT, so this is {w} wide and {h} high "
-                        f"(portrait); did you mean {h}x{w}?")
+    w, h = parse_wh(text, "--input", multiple_of=32, landscape=True)
     return h, w
 
 

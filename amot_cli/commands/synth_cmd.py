@@ -6,7 +6,6 @@ import time
 
 import click
 
-from amot_cli.errors import AmotError
 from amot_cli.sizes import parse_wh
 from amot_cli.synth.presets import PRESETS
 
@@ -14,11 +13,7 @@ from amot_cli.synth.presets import PRESETS
 def parse_size(text: str) -> tuple[int, int]:
     """``--size WIDTHxHEIGHT`` '1280x720' -> (1280, 720), even and >= 64; portrait sizes are
     refused as the HEIGHTxWIDTH mistake (the scenes are landscape drone views)."""
-    w, h = parse_wh(text, "--size", multiple_of=2, minimum=64)
-    if h > w:
-        raise AmotError(f"--size {text}: sizes are WIDTHxHEIGHT, so this is {w} wide and {h} high "
-                        f"(portrait); did you mean {h}x{w}?")
-    return w, h
+    return parse_wh(text, "--size", multiple_of=2, minimum=64, landscape=True)
 
 
 @click.command("synth")

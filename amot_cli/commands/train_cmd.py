@@ -7,6 +7,7 @@ it the command says how to install it.
 from __future__ import annotations
 
 import importlib.util
+import re
 import shlex
 from pathlib import Path
 
@@ -41,8 +42,9 @@ def _command_line(ctx: click.Context) -> str:
 
 
 def _hw(text: str, what: str) -> tuple[int, int]:
-    """'672x384' (WIDTHxHEIGHT, amot's one size convention) -> (H, W), multiples of 32."""
-    w, h = parse_wh(text, what, multiple_of=32)
+    """'672x384' (WIDTHxHEIGHT, amot's one size convention) -> (H, W), multiples of 32; portrait
+    sizes are refused as the HEIGHTxWIDTH mistake."""
+    w, h = parse_wh(text, what, multiple_of=32, landscape=True)
     return h, w
 
 
@@ -162,6 +164,14 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
         raise AmotError(f"amot train needs {' and '.join(missing)}: pip install 'amot[export]'")
     if steps is None and epochs is None:
         raise AmotError("give --steps N or --epochs N")
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+        raise AmotError(f"--device {device}: expected cpu, cuda or cuda:N")
+    if synth_ratio == 0 and not data:
+        raise AmotError("nothing to train on: give --data DIR or a positive --synth-ratio")
+    if arch is None and resume and (out / "last.pt").is_file():
+        from export.checkpoint import read_run_checkpoint  # the run's own network, not --init's
+
+        arch = str(read_run_checkpoint(out / "last.pt", "--resume").get("arch", "jde-small"))
     if arch is None and init != "coco":
         from export.arch import jde_arch_of
 
