@@ -72,3 +72,36 @@ def test_empty_gt_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     with pytest.raises(SystemExit):
         main(["eval", str(gt), str(FIXTURES / "mot_pred" / "TUD-Campus.txt")])
     assert "ground truth is empty" in capsys.readouterr().err
+
+
+def test_prediction_folder_matching_no_sequence_is_an_error(tmp_path: Path, capsys) -> None:
+    (tmp_path / "preds").mkdir()
+    with pytest.raises(SystemExit) as exc:  # a gate must not pass on nothing evaluated
+        main(["eval", str(FIXTURES / "mot"), str(tmp_path / "preds"), "--max", "IDs=0"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"amot: error: {tmp_path / 'preds'}: no prediction file for any of the 2 sequence(s) "
+                   "(expected <seq>.txt, e.g. TUD-Campus.txt)")
+
+
+def test_visdrone_predictions_without_classes_are_warned_about(tmp_path: Path, capsys) -> None:
+    preds = tmp_path / "pv"
+    preds.mkdir()
+    for f in (FIXTURES / "visdrone_pred").glob("*.txt"):  # class column set to -1 (class-agnostic)
+        rows = [line.split(",") for line in f.read_text().splitlines()]
+        (preds / f.name).write_text("".join(",".join(r[:7] + ["-1"] + r[8:]) + "\n" for r in rows))
+    main(["eval", str(FIXTURES / "visdrone"), str(preds)])  # returns: exit code 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("amot: warning: ")]
+    assert len(warnings) == 2
+    assert all("rows is of a class evaluated under --format visdrone (class ids found: -1)" in w for w in warnings)
+
+
+def test_damaged_seqinfo_is_one_line(tmp_path: Path, capsys) -> None:
+    seq = tmp_path / "TUD-Campus"
+    shutil.copytree(FIXTURES / "mot" / "TUD-Campus", seq)
+    (seq / "seqinfo.ini").write_text("garbage")
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", str(seq), str(FIXTURES / "mot_pred" / "TUD-Campus.txt")])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err == (f"amot: error: {seq / 'seqinfo.ini'}: no valid [Sequence] seqLength "
+                                       "(File contains no section headers.)\n")

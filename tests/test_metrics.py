@@ -183,6 +183,22 @@ def test_gt_without_evaluable_rows_is_an_error() -> None:
         evaluate_tables({"s": (MotTable.empty(), gt, None)})
 
 
+def test_a_sequence_without_evaluable_gt_counts_its_predictions_as_false_positives() -> None:
+    """TrackEval evaluates such a sequence (every prediction a false positive) rather than
+    stopping the benchmark; only when no sequence has evaluable ground truth is it an error."""
+    gt = _two_objects()
+    silent = _two_objects()
+    silent.scores[:] = 0  # all rows flagged not to evaluate
+    stray = _tracks([1, 2, 3], [7, 7, 7], [[0, 0, 5, 5]] * 3)
+    report = evaluate_tables({"a": (gt, gt, None), "b": (silent, stray, None)})
+    assert (report.sequences["b"]["all"]["CLR_FP"], report.sequences["b"]["all"]["CLR_TP"]) == (3, 0)
+    overall = report.overall
+    assert (overall["CLR_TP"], overall["CLR_FP"], overall["CLR_FN"]) == (12, 3, 0)
+    assert list(overall["HOTA_FP"]) == [3] * 19 and overall["IDFP"] == 3  # at each of the 19 alphas
+    assert len(report.warnings) == 1 and "b gt: ground truth has no evaluable rows" in report.warnings[0]
+    assert "count as false positives" in report.warnings[0]
+
+
 def test_golden_mot17_preprocessing() -> None:
     report = evaluate(FIXTURES / "mot17", FIXTURES / "mot_pred" / "TUD-Stadtmitte.txt",
                       fmt="mot17")

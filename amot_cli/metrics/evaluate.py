@@ -29,7 +29,7 @@ import numpy as np
 from amot_cli.errors import AmotError, InputFormatError
 from amot_cli.io.mot_text import MotTable, atomic_write_text, read_mot, read_visdrone
 from amot_cli.metrics import clear, hota, identity
-from amot_cli.metrics.preprocess import FORMATS, class_names, class_views
+from amot_cli.metrics.preprocess import FORMATS, VISDRONE_EVAL_IDS, class_names, class_views
 from amot_cli.metrics.seqdata import build_seq_data
 
 COMBINED = "COMBINED"
@@ -97,7 +97,8 @@ def _seqinfo_length(folder: Path) -> int | None:
         parser.read(ini)
         return int(parser["Sequence"]["seqLength"])
     except (KeyError, ValueError, configparser.Error) as exc:
-        raise InputFormatError(f"{ini}: no valid [Sequence] seqLength ({exc})") from None
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise InputFormatError(f"{ini}: no valid [Sequence] seqLength ({first})") from None
 
 
 def _image_count(folder: Path) -> int | None:
@@ -160,6 +161,9 @@ def attach_predictions(seqs: list[SequenceInput], pred_path: str | Path) -> list
     extra = sorted(set(files) - names)
     if extra:
         raise AmotError(f"{pred}: predictions without ground truth: {', '.join(extra)}")
+    if not names & set(files):
+        raise AmotError(f"{pred}: no prediction file for any of the {len(seqs)} sequence(s) "
+                        f"(expected <seq>.txt, e.g. {seqs[0].name}.txt)")
     warnings = []
     for seq in seqs:
         seq.pred_file = files.get(seq.name)
@@ -198,15 +202,20 @@ def evaluate_tables(tables: dict[str, tuple[MotTable, MotTable, int | None]], fm
         raise AmotError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
     classes = class_names(fmt)
     raw: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}  # seq -> class -> metric -> res
+    no_gt: list[str] = []  # sequences without evaluable ground truth: their predictions are FP
+    pred_warnings: list[str] = []
     for seq, (gt, pred, num_frames) in tables.items():
         gt_src, pred_src = (sources or {}).get(seq, (f"{seq} gt", f"{seq} prediction"))
-        if len(gt) == 0:
-            raise AmotError(f"{gt_src}: ground truth is empty")
-        length = num_frames or int(max(gt.frames.max(), pred.frames.max(initial=0)))
+        length = num_frames or max(1, int(max(gt.frames.max(initial=0), pred.frames.max(initial=0))))
         views = class_views(gt, pred, fmt, pred_source=pred_src, gt_source=gt_src)
+        if fmt == "visdrone" and len(pred) and not np.isin(pred.classes, list(VISDRONE_EVAL_IDS.values())).any():
+            found = ", ".join(str(c) for c in np.unique(pred.classes)[:5])
+            pred_warnings.append(f"{pred_src}: none of its {len(pred)} rows is of a class evaluated under "
+                                 f"--format {fmt} (class ids found: {found}); all count as missed")
         if sum(len(v[1]) for v in views) == 0:
-            raise AmotError(f"{gt_src}: ground truth has no evaluable rows under --format {fmt} "
-                            "(all flagged 0, ignored, or of classes not evaluated)")
+            no_gt.append(f"{gt_src}: ground truth " + ("is empty" if len(gt) == 0 else
+                         f"has no evaluable rows under --format {fmt} (all flagged 0, ignored, or of "
+                         "classes not evaluated)"))
         raw[seq] = {}
         for name, gt_view, pred_view in views:
             data = build_seq_data(gt_view, pred_view, length, gt_src, pred_src)
@@ -220,10 +229,13 @@ def evaluate_tables(tables: dict[str, tuple[MotTable, MotTable, int | None]], fm
             out[CLASS_AVG] = _flat(_combine(parts, class_average=True))
         return out
 
+    if no_gt and len(no_gt) == len(tables):  # nothing to evaluate at all: a wrong file or --format
+        raise AmotError(no_gt[0])
     sequences = {seq: rows(by_class) for seq, by_class in raw.items()}
     combined_by_class = {c: _combine([raw[s][c] for s in raw]) for c in classes}
-    return EvalReport(fmt=fmt, classes=classes, sequences=sequences,
-                      combined=rows(combined_by_class))
+    return EvalReport(fmt=fmt, classes=classes, sequences=sequences, combined=rows(combined_by_class),
+                      warnings=[f"{m}; its predictions count as false positives (as in TrackEval)"
+                                for m in no_gt] + pred_warnings)
 
 
 def evaluate(gt_path: str | Path, pred_path: str | Path, fmt: str | None = None) -> EvalReport:
@@ -247,5 +259,5 @@ def evaluate(gt_path: str | Path, pred_path: str | Path, fmt: str | None = None)
         tables[seq.name] = (gt, pred, seq.num_frames)
         sources[seq.name] = (str(seq.gt_file), str(seq.pred_file or "(no predictions)"))
     report = evaluate_tables(tables, fmt, sources)
-    report.warnings = warnings
+    report.warnings = warnings + report.warnings
     return report
