@@ -315,6 +315,12 @@ def open_data_dir(root: str | Path, mot_classes: str = "visdrone") -> DiskSource
     layout = detect_layout(root)
     seqs: list[DiskSequence] = []
     if layout == "visdrone":
+        orphans = sorted(a.stem for a in (root / "annotations").glob("*.txt")
+                         if not (root / "sequences" / a.stem).is_dir())
+        if orphans:
+            raise AmotError(f"{root / 'annotations' / (orphans[0] + '.txt')}: no image folder "
+                            f"{root / 'sequences' / orphans[0]}" + (f" ({len(orphans)} such annotation files)"
+                                                                  if len(orphans) > 1 else ""))
         for folder in sorted(p for p in (root / "sequences").iterdir() if p.is_dir()):
             ann = root / "annotations" / f"{folder.name}.txt"
             if not ann.exists():

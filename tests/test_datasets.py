@@ -84,6 +84,15 @@ def test_a_sequence_without_annotations_is_an_error(tmp_path: Path) -> None:
         detect_layout(tmp_path / "sequences")
 
 
+def test_annotations_without_images_are_an_error(tmp_path: Path) -> None:
+    root = _visdrone(tmp_path, VISDRONE_ROWS)
+    (root / "annotations" / "uav0003.txt").write_text(VISDRONE_ROWS)
+    with pytest.raises(AmotError) as exc:
+        open_data_dir(root)
+    assert str(exc.value) == (f"{root / 'annotations' / 'uav0003.txt'}: no image folder "
+                              f"{root / 'sequences' / 'uav0003'}")
+
+
 def _uavdt(root: Path, whole: str, ignore: str | None) -> Path:
     _images(root / "UAV-benchmark-M" / "M0101", [f"img{k:06d}.jpg" for k in (1, 2)])
     (root / "GT").mkdir(parents=True)

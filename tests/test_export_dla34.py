@@ -188,6 +188,24 @@ def test_cli_export(exported: dict, tmp_path: Path) -> None:
     assert isinstance(bad.exception, AmotError) and "10 channels" in str(bad.exception)
 
 
+def test_cli_export_option_mistakes_fail_before_exporting(exported: dict, tmp_path: Path) -> None:
+    from conftest import run_amot
+
+    out = tmp_path / "x.onnx"
+    base = ["export", "dla34", "--checkpoint", exported["ckpt"], "--out", out, "--input", "160x128"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for extra in (["--int8", "--calib", empty],             # no calibration frames: before the export
+                  ["--calib", empty],                       # --calib without --int8
+                  ["--int8", "--calib-frames", "0"], ["--opset", "17"]):
+        assert run_amot(base + extra) == 2, extra
+        assert not out.exists(), extra
+    nanodet = ["export", "nanodet", "--weights", exported["ckpt"], "--out", out]
+    for extra in (["--classes", "car"], ["--source", "x"], ["--opset", "20"]):
+        assert run_amot(nanodet + extra) == 2, extra
+        assert not out.exists(), extra
+
+
 def test_cli_without_torch_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
     from amot_cli.commands import export_cmd
 

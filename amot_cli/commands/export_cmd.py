@@ -138,23 +138,31 @@ def _import_export_modules() -> dict[str, Any]:
               help="int8 output path (default: <out stem>.int8.onnx).")
 @click.option("--calib", type=click.Path(exists=True, file_okay=False, path_type=Path),
               default=None, help="Folder of calibration images/videos (default: synthetic).")
-@click.option("--calib-frames", default=32, show_default=True, type=int,
+@click.option("--calib-frames", default=32, show_default=True, type=click.IntRange(1),
               help="Number of calibration frames.")
 @click.option("--source", default=None, help="Text for amot.source (default: checkpoint name).")
-@click.option("--opset", default=19, show_default=True, type=int, help="ONNX opset (>= 19).")
+@click.option("--opset", default=19, show_default=True, type=click.IntRange(19), help="ONNX opset (>= 19).")
 def export(arch: str, checkpoint: Path, out: Path, classes: str | None, input_size: str,
            int8: bool, int8_out: Path | None, calib: Path | None, calib_frames: int,
            source: str | None, opset: int) -> None:
     """Export a DLA-34 FairMOT/AMOT checkpoint, or the COCO NanoDet of a registry package,
     to an ONNX model the tracker can run."""
+    ctx = click.get_current_context()
+    given = [f"--{name.replace('_', '-')}" for name in ("classes", "source", "opset")
+             if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT]
+    if arch.lower() == "nanodet" and given:
+        raise AmotError(f"{', '.join(given)}: options of the dla34 export (the NanoDet's classes, source "
+                        "text and opset come with its conversion)")
+    if not int8 and (calib is not None or int8_out is not None):
+        raise AmotError("--calib and --int8-out need --int8")
     mods = _import_export_modules()
+    input_hw = parse_hw(input_size or ("736x416" if arch.lower() == "nanodet" else "1088x608"))
+    frames = load_calibration_frames(calib, calib_frames) if int8 else []  # before the long export
     if arch.lower() == "nanodet":
-        _export_nanodet(checkpoint, out, parse_hw(input_size or "736x416"))
+        _export_nanodet(checkpoint, out, input_hw)
     else:
-        _export_dla34(mods, checkpoint, out, classes, parse_hw(input_size or "1088x608"),
-                               source, opset, arch)
+        _export_dla34(mods, checkpoint, out, classes, input_hw, source, opset, arch)
     if int8:
-        frames = load_calibration_frames(calib, calib_frames)
         target = int8_out or out.with_name(f"{out.stem}.int8{out.suffix or '.onnx'}")
         t1 = time.perf_counter()
         q = mods["quantize_int8"](out, target, frames)
