@@ -166,8 +166,6 @@ def train(data: tuple[Path, ...], out: Path, init: str, arch: str | None, weight
         raise AmotError("give --steps N or --epochs N")
     if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
         raise AmotError(f"--device {device}: expected cpu, cuda or cuda:N")
-    if synth_ratio == 0 and not data:
-        raise AmotError("nothing to train on: give --data DIR or a positive --synth-ratio")
     if arch is None and resume and (out / "last.pt").is_file():
         from export.checkpoint import read_run_checkpoint  # the run's own network, not --init's
 
