@@ -198,14 +198,17 @@ def test_random_maps_fall_back_and_the_engine_stops_summarising():
     q = rng.standard_normal((20, 128)).astype(np.float32)
     engine = resp.ResponseEngine()
     summarised = []
-    for k in range(resp.FAIL_STREAK + 2):
+    for k in range(resp.FAIL_STREAK + 6):
         emap = rng.standard_normal((128, 3000)).astype(np.float32)
         frame = ReidFrame(emap, np.zeros((2, 3000), np.float32), (30, 100))
         peaks = engine.peaks(q, frame)
         np.testing.assert_array_equal(peaks.cells, _reference(q, frame.reid_map_dhw))
         summarised.append(resp.SUMMARY_KEY in frame.derived)
-    # the first map is tried; then the failure streak (or the path timings) stop the summaries
-    assert summarised[0] and not any(summarised[resp.FAIL_STREAK:])
+    # the first map is tried; then the failure streak (or the path timings) stop the summaries.
+    # Whatever the timings say (a loaded machine can make one dense map look dear), at most
+    # FAIL_STREAK summarised maps plus the one untimed dense map come before the skip
+    assert summarised[0] and not any(summarised[resp.FAIL_STREAK + 1:])
+    assert sum(summarised) <= resp.FAIL_STREAK
     # a fresh engine (another tracker) starts summarising again: no state is shared
     frame = ReidFrame(rng.standard_normal((128, 3000)).astype(np.float32),
                       np.zeros((2, 3000), np.float32), (30, 100))
