@@ -102,7 +102,7 @@ def count_parameters(model: nn.Module) -> int:
 
 
 # name -> (backbone widths, neck channels, hm context channels, stride-2 skip); jde-small was
-# amot-synth-s through stage 8, jde-small-hc is it since stage 9
+# amot-synth-s through stage 8, jde-small-hc stage 9, jde-small-hcf since stage 10
 ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int, bool]] = {
     "jde-small": ((16, 32, 64, 128, 192), 64, 0, False),
     "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32, False),

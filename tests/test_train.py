@@ -238,8 +238,8 @@ def test_folded_onnx_reproduces_the_bundled_model() -> None:
     from export.jde_small import build, load_folded_onnx
 
     path = default_model_path("amot-synth-s.onnx")
-    assert jde_arch_of(str(path)) == "jde-small-hc"  # stage 9 on (models/README.md)
-    model = build("jde-small-hc", len(DEFAULT_CLASSES))
+    assert jde_arch_of(str(path)) == "jde-small-hcf"  # stage 10 on (models/README.md)
+    model = build("jde-small-hcf", len(DEFAULT_CLASSES))
     assert load_folded_onnx(model, str(path)) == []
     x = torch.rand(1, 3, 64, 96)
     out = model.eval()(x)
@@ -247,8 +247,8 @@ def test_folded_onnx_reproduces_the_bundled_model() -> None:
     ref = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"images": x.numpy()})))
     np.testing.assert_allclose(torch.sigmoid(out["hm"]).detach().numpy(), ref["hm"], atol=1e-5)
     np.testing.assert_allclose(out["id"].detach().numpy(), ref["id"], atol=1e-4)
-    with pytest.raises(ValueError, match="hm context"):  # a plain jde-small cannot hold its branch
-        load_folded_onnx(build("jde-small", len(DEFAULT_CLASSES)), str(path))
+    with pytest.raises(ValueError, match="stride-2 skip"):  # jde-small(-hc) cannot hold the skip
+        load_folded_onnx(build("jde-small-hc", len(DEFAULT_CLASSES)), str(path))
 
 
 def test_a_few_steps_lower_the_pair_losses() -> None:
