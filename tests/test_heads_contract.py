@@ -122,6 +122,36 @@ def test_metadata_contradicting_the_outputs_fails_at_load(tmp_path: Path, key: s
         OnnxDetector(path, threads=1)
 
 
+def test_symbolic_channels_are_checked_on_the_first_frame(tmp_path: Path) -> None:
+    """A graph that leaves ``hm``'s channel count symbolic passes the load; the first decoded
+    frame then compares the real count with ``amot.classes``."""
+    import onnx
+
+    from onnx import helper
+
+    path = make_contract_model(tmp_path / "m.onnx")
+    model = onnx.load(str(path))
+    # hm = the pooled channels up to the input height (all 3 at run time), which shape
+    # inference cannot resolve at load: H is symbolic
+    model.graph.node.insert(0, helper.make_node("Shape", ["images"], ["in_shape"], start=2, end=3))
+    for node in model.graph.node:
+        if node.op_type == "Slice" and node.output[0] == "hm_logit":
+            node.input[2] = "in_shape"
+    for out in model.graph.output:
+        if out.name == "hm":
+            out.type.tensor_type.shape.dim[1].dim_param = "C"
+    for prop in model.metadata_props:
+        if prop.key == "amot.classes":
+            prop.value = '["pedestrian"]'
+    onnx.save(model, str(path))
+    det = OnnxDetector(path, threads=1)
+    frame = np.zeros((64, 96, 3), np.uint8)
+    tensor, lb = det.preprocess(frame)
+    assert [o.shape[1] for o in det.session.get_outputs() if o.name == "hm"] != [3]  # not known at load
+    with pytest.raises(AmotError, match="output 'hm' has 3 channels but the metadata says 1"):
+        det.decode(det.run(tensor), lb, frame.shape[:2])
+
+
 def test_id_output_needs_a_stride(tmp_path: Path) -> None:
     props = base_props((32, 32), ("car",), "yolo", {})
     outs = {"output": np.zeros((1, 5, 4), np.float32), "id": np.zeros((1, 2, 4, 4), np.float32)}

@@ -178,13 +178,13 @@ class OnnxDetector:
             raise AmotError(f"{path}: the model has an 'id' output but neither amot.id_stride "
                             "nor amot.stride")
         self.output_names = list(needed) + (["id"] if self.has_appearance else [])
-        check = getattr(self.head, "check_channels", None)  # fail at load, not on every frame
-        if check is not None:
+        # outputs' channels against the metadata: at load where the graph fixes them, else on
+        # the first frame's outputs (``decode``); never again per frame
+        self._check_channels = getattr(self.head, "check_channels", None)
+        if self._check_channels is not None:
             shapes = {o.name: o.shape[1] if len(o.shape) > 1 else None for o in self.session.get_outputs()}
-            try:
-                check(self.meta, shapes)
-            except AmotError as exc:
-                raise AmotError(f"{path}: {exc}") from None
+            self._channels_unchecked = any(not isinstance(shapes.get(n), int) for n in self.output_names)
+            self._check_outputs(shapes)
         inputs = self.session.get_inputs()
         if len(inputs) != 1 or inputs[0].name != "images":
             raise AmotError(f"{path}: the model must have one input named 'images'")
@@ -207,8 +207,17 @@ class OnnxDetector:
         values = self.session.run(self.output_names, {"images": tensor})
         return dict(zip(self.output_names, values))
 
+    def _check_outputs(self, channels: dict[str, int | str | None]) -> None:
+        try:
+            self._check_channels(self.meta, channels)
+        except AmotError as exc:
+            raise AmotError(f"{self.path}: {exc}") from None
+
     def decode(self, outputs: dict[str, NDArray[np.float32]], lb: Letterbox,
                image_hw: tuple[int, int]) -> tuple[Detections, ReidFrame | None]:
+        if self._check_channels is not None and self._channels_unchecked:
+            self._check_outputs({name: out.shape[1] for name, out in outputs.items()})
+            self._channels_unchecked = False
         return self.head.decode(outputs, self._meta_run, lb, image_hw, self.min_score, self.top_k,
                                 self.class_mask)
 

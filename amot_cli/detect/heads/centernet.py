@@ -73,7 +73,6 @@ def decode(outputs: dict[str, NDArray[np.float32]], meta: ModelMeta, lb: Letterb
     image_hw: (H, W) of the original frame (unused: CenterNet boxes are not clipped). class_mask: (C,) bool of hm channels
     to keep (None = all); classes that map to no VisDrone id (contract 2) are never kept.
     """
-    check_channels(meta, {name: out.shape[1] for name, out in outputs.items()})
     hm = outputs["hm"][0]
     if not meta.hm_sigmoid:
         hm = 1.0 / (1.0 + np.exp(-hm))
