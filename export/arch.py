@@ -93,10 +93,12 @@ def jde_arch_of(init: str) -> str:
     except Exception:  # not a checkpoint / not ONNX: initialise() says so in one line
         return "jde-small"
     shapes = {i.name: tuple(i.dims) for i in graph.initializer}
-    neck = shapes.get("model.heads.wh.weight", (0, 0))[1]
+    neck4 = shapes.get("model.heads.wh.weight", (0, 0))[1]
+    neck = shapes.get("model.reduce.weight", (neck4, neck4))[1]
     hidden = shapes.get("model.hm_context.0.weight", (0,))[0]
     fine = "model.fine.weight" in shapes
-    return next((name for name, (_, n, h, f) in JDE_ARCHS.items() if (n, h, f) == (neck, hidden, fine)), "jde-small")
+    return next((name for name, (_, n, h, f, n4) in JDE_ARCHS.items()
+                 if (n, h, f, n4 or n) == (neck, hidden, fine, neck4)), "jde-small")
 
 
 def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:

@@ -16,6 +16,12 @@ exactly that file's outputs until training moves the branch.
 heads see the four stride-2 cells under each of their cells (the sub-cell layout of a small
 object). It starts at zero too, so a ``jde-small-hc`` file loads into it unchanged.
 
+``neck4 < neck`` (arch ``jde-small-thin``) runs the stride-4 part narrower: the top-down path
+is projected to ``neck4`` channels at stride 8 by a linear 1x1 (``reduce``) before the last
+upsampling, and the stride-4 lateral, skip, smooth, trunk, heads and class context all work
+at ``neck4``. At 32 of 64 channels the stride-4 convs cost a quarter, which buys a larger
+input: see :mod:`export.thin` for the initialisation from a full-width model.
+
 Plain 3x3 convolutions rather than depthwise-separable ones: measured here with onnxruntime
 on 2 cores at 384x672, a depthwise-separable variant of similar cost gained nothing from int8
 (QDQ depthwise kernels are memory-bound), while this design runs ~2.5x faster in int8.
@@ -56,25 +62,29 @@ class JDESmall(nn.Module):
 
     def __init__(self, num_classes: int = len(DEFAULT_CLASSES), reid_dim: int = 128,
                  widths: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192), neck: int = 64,
-                 hm_hidden: int = 0, fine: bool = False) -> None:
+                 hm_hidden: int = 0, fine: bool = False, neck4: int = 0) -> None:
         super().__init__()
         w1, w2, w3, w4, w5 = widths
+        n4 = neck4 or neck  # channels of the stride-4 part
         self.stem = conv_bn(3, w1, 3, 2)                                   # s2
         self.s4, self.s8, self.s16, self.s32 = stage(w1, w2, 1), stage(w2, w3, 1), stage(w3, w4, 1), stage(w4, w5, 1)
-        self.lateral = nn.ModuleList([conv_bn(c, neck, 1) for c in (w2, w3, w4, w5)])
-        self.smooth = nn.ModuleList([conv_bn(neck, neck, 3) for _ in range(3)])
-        self.trunk = conv_bn(neck, neck, 3)
-        self.heads = nn.ModuleDict({"hm": nn.Conv2d(neck, num_classes, 1), "wh": nn.Conv2d(neck, 2, 1),
-                                    "reg": nn.Conv2d(neck, 2, 1), "id": nn.Conv2d(neck, reid_dim, 1)})
+        self.reduce: nn.Conv2d | None = nn.Conv2d(neck, n4, 1) if n4 != neck else None
+        # a narrower stride-4 lateral is linear: it is fitted to a projection (export.thin)
+        self.lateral = nn.ModuleList([conv_bn(w2, n4, 1, act=self.reduce is None),
+                                      *(conv_bn(c, neck, 1) for c in (w3, w4, w5))])
+        self.smooth = nn.ModuleList([conv_bn(n, n, 3) for n in (n4, neck, neck)])
+        self.trunk = conv_bn(n4, n4, 3)
+        self.heads = nn.ModuleDict({"hm": nn.Conv2d(n4, num_classes, 1), "wh": nn.Conv2d(n4, 2, 1),
+                                    "reg": nn.Conv2d(n4, 2, 1), "id": nn.Conv2d(n4, reid_dim, 1)})
         nn.init.constant_(self.heads["hm"].bias, -2.19)  # CenterNet/FairMOT prior
         self.hm_context: nn.Sequential | None = None
         if hm_hidden:
-            self.hm_context = nn.Sequential(nn.Conv2d(neck, hm_hidden, 3, 1, 1), nn.ReLU(inplace=True),
+            self.hm_context = nn.Sequential(nn.Conv2d(n4, hm_hidden, 3, 1, 1), nn.ReLU(inplace=True),
                                             nn.Conv2d(hm_hidden, num_classes, 1))
             nn.init.zeros_(self.hm_context[2].weight), nn.init.zeros_(self.hm_context[2].bias)
         self.fine: nn.Conv2d | None = None
         if fine:
-            self.fine = nn.Conv2d(w1, neck, 2, 2)
+            self.fine = nn.Conv2d(w1, n4, 2, 2)
             nn.init.zeros_(self.fine.weight), nn.init.zeros_(self.fine.bias)
 
     def forward(self, x: Tensor) -> dict[str, Tensor]:
@@ -88,6 +98,8 @@ class JDESmall(nn.Module):
             feats[0] = feats[0] + self.fine(c2)
         top = feats[3]
         for level in (2, 1, 0):  # top-down: upsample, add the lateral, smooth
+            if level == 0 and self.reduce is not None:
+                top = self.reduce(top)  # to the stride-4 width, before the upsampling
             top = F.interpolate(top, size=feats[level].shape[-2:], mode="nearest") + feats[level]
             top = self.smooth[level](top)
         trunk = self.trunk(top)
@@ -101,19 +113,21 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-# name -> (backbone widths, neck channels, hm context channels, stride-2 skip); jde-small was
-# amot-synth-s through stage 8, jde-small-hc stage 9, jde-small-hcf since stage 10
-ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int, bool]] = {
-    "jde-small": ((16, 32, 64, 128, 192), 64, 0, False),
-    "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32, False),
-    "jde-small-hcf": ((16, 32, 64, 128, 192), 64, 32, True),
-    "jde-medium": ((24, 48, 96, 192, 256), 96, 0, False),
+# name -> (backbone widths, neck channels, hm context channels, stride-2 skip, stride-4 channels
+# (0: the neck's)); jde-small was amot-synth-s through stage 8, jde-small-hc stage 9,
+# jde-small-hcf since stage 10
+ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int, bool, int]] = {
+    "jde-small": ((16, 32, 64, 128, 192), 64, 0, False, 0),
+    "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32, False, 0),
+    "jde-small-hcf": ((16, 32, 64, 128, 192), 64, 32, True, 0),
+    "jde-small-thin": ((16, 32, 64, 128, 192), 64, 32, True, 32),
+    "jde-medium": ((24, 48, 96, 192, 256), 96, 0, False, 0),
 }
 
 
 def build(arch: str, num_classes: int, reid_dim: int = 128) -> JDESmall:
-    widths, neck, hm_hidden, fine = ARCHS[arch]
-    return JDESmall(num_classes, reid_dim, widths, neck, hm_hidden, fine)
+    widths, neck, hm_hidden, fine, neck4 = ARCHS[arch]
+    return JDESmall(num_classes, reid_dim, widths, neck, hm_hidden, fine, neck4)
 
 
 def _module_path(conv_output: str) -> str:
@@ -146,13 +160,13 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     with torch.no_grad():
         for node in (n for n in graph.node if n.op_type == "Conv"):
             wname = node.input[1]
-            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine."))  # no BatchNorm
+            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine.", "model.reduce."))
             name = wname[len("model."):-len(".weight")] if unfolded else _module_path(node.output[0])
             w, b = inits[node.input[1]].copy(), inits[node.input[2]].copy()
             conv = modules.get(name)
             if unfolded:
                 if not name.startswith("heads.") and (conv is None or tuple(conv.weight.shape) != w.shape):
-                    what = "hm context" if name.startswith("hm_context.") else "stride-2 skip"
+                    what = {"hm_context": "hm context", "fine": "stride-2 skip"}.get(name.split(".")[0], "stride-4")
                     raise ValueError(f"{path}: its {what} conv {name} {w.shape} does not fit this architecture")
                 if conv is None or tuple(conv.weight.shape) != w.shape:
                     skipped.append(name.split(".")[1])

@@ -1,0 +1,79 @@
+"""``jde-small-thin`` (the half-width stride-4 part) and its least-squares initialisation from a
+full-width export (:mod:`export.thin`)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from amot_cli.detect.model_meta import ModelMeta  # noqa: E402
+from export.jde_small import DEFAULT_CLASSES, build, load_folded_onnx  # noqa: E402
+from export.thin import fit_thin, patches, ridge  # noqa: E402
+
+BUNDLED = Path(__file__).resolve().parents[1] / "models" / "amot-synth-s.onnx"
+
+
+def test_ridge_and_patches_hand_values() -> None:
+    """ridge() recovers an exact linear map with its bias; patches() @ a flattened 3x3 kernel is
+    that convolution (zero padding) at the chosen cells."""
+    x = torch.tensor([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0], [2.0, 3.0], [-1.0, 2.0]])
+    y = x @ torch.tensor([[2.0, -1.0], [0.5, 3.0]]).T + torch.tensor([1.0, -2.0])  # (5, 2)
+    w, b = ridge(x, y, lam=0.0)
+    np.testing.assert_allclose(w.numpy(), [[2.0, -1.0], [0.5, 3.0]], atol=1e-5)
+    np.testing.assert_allclose(b.numpy(), [1.0, -2.0], atol=1e-5)
+    fm = torch.arange(2 * 3 * 4, dtype=torch.float32).reshape(1, 2, 3, 4)
+    kernel = torch.zeros(1, 2, 3, 3)
+    kernel[0, 0, 1, 1], kernel[0, 1, 0, 0] = 1.0, 10.0  # own cell of channel 0 + up-left of channel 1
+    cells = torch.tensor([0, 5, 11])                    # (row, col) (0,0), (1,1), (2,3)
+    got = patches(fm, 3, cells) @ kernel.flatten(1).T
+    # channel 0 holds 0..11, channel 1 holds 12..23; the up-left neighbour of (0,0) is padding
+    np.testing.assert_allclose(got[:, 0].numpy(), [0.0, 5.0 + 10 * 12, 11.0 + 10 * 18])
+    conv = torch.nn.functional.conv2d(fm, kernel, padding=1).flatten()[cells]
+    np.testing.assert_allclose(got[:, 0].numpy(), conv.numpy())
+
+
+@pytest.mark.skipif(not BUNDLED.is_file(), reason="bundled model not present")
+def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
+    """Fitted to the bundled model on real synthetic frames, the thin network's outputs are far
+    closer to it than the same network before the fit; the fitted network survives ONNX export
+    -> load_folded_onnx, its arch is recognised from the file, and a full-width file does not load."""
+    pytest.importorskip("onnxruntime")
+    from amot_cli.detect.onnx_model import OnnxDetector
+    from amot_cli.synth import render_frames
+    from export.arch import jde_arch_of
+    from export.onnx_export import export_onnx
+
+    full = build("jde-small-hcf", len(DEFAULT_CLASSES))
+    load_folded_onnx(full, str(BUNDLED))
+    full.eval()
+    det = OnnxDetector(BUNDLED, threads=1, input_hw=(192, 352))
+    frames = render_frames("uav", seed=7, num_frames=3, stride=5) + render_frames("hard", seed=8, num_frames=3, stride=5)
+    images = torch.from_numpy(np.concatenate([det.preprocess(f)[0] for f in frames]))
+    torch.manual_seed(0)
+    thin = build("jde-small-thin", len(DEFAULT_CLASSES)).eval()
+    thin.load_state_dict({k: v for k, v in full.state_dict().items() if k.startswith(("stem", "s4.", "s8", "s16", "s32"))},
+                         strict=False)
+    with torch.no_grad():
+        ref = full(images)
+        before = thin(images)
+        fit = fit_thin(full, thin, images, num_cells=20000)
+        after = thin(images)
+    assert set(fit) >= {"smooth.0", "trunk", "head hm", "head id", "hm context"}
+    for key in ("hm", "wh", "id"):
+        err_before = float(((before[key] - ref[key]) ** 2).mean())
+        err_after = float(((after[key] - ref[key]) ** 2).mean())
+        assert err_after < 0.2 * err_before, (key, err_before, err_after)
+    assert fit["head hm"] > 0.8 and fit["head id"] > 0.8
+    meta = ModelMeta(input_hw=(192, 352), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    out = tmp_path / "thin.onnx"
+    export_onnx(thin, out, meta)
+    again = build("jde-small-thin", len(DEFAULT_CLASSES))
+    assert load_folded_onnx(again, str(out)) == []
+    with torch.no_grad():
+        np.testing.assert_allclose(again.eval()(images[:1])["hm"].numpy(), after["hm"][:1].numpy(), atol=1e-4)
+    assert jde_arch_of(str(out)) == "jde-small-thin" and jde_arch_of(str(BUNDLED)) == "jde-small-hcf"
+    with pytest.raises(ValueError, match="does not fit"):
+        load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(BUNDLED))
