@@ -23,7 +23,7 @@ if __package__ in (None, ""):
 from benchmarks import ablation, common, frame_stride, id_switches, speed, sweeps  # noqa: E402
 
 MODES = {  # accuracy: frames, seqs per split; speed: frames, repeats, sizes
-    "quick": {"frames": 40, "num_seqs": 3, "speed": ["--frames", "30", "--repeats", "1", "--sizes", "672x384"]},
+    "quick": {"frames": 40, "num_seqs": 3, "speed": ["--frames", "30", "--repeats", "1", "--sizes", "default"]},
     "full": {"frames": 80, "num_seqs": 10, "speed": ["--frames", "60", "--repeats", "3"]},
 }
 BENCHES = (ablation, sweeps, frame_stride, id_switches)

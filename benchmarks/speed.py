@@ -3,7 +3,7 @@ ms, end-to-end FPS and their ratio, for the fp32 and int8 models at two input si
 and without the annotated video output.
 
     python benchmarks/speed.py [--models models/amot-synth-s.onnx models/amot-synth-s-int8.onnx]
-        [--sizes 672x384 1088x608] [--frames 120] [--repeats 3] [--video FILE.mp4]
+        [--sizes default 1088x608] [--frames 120] [--repeats 3] [--video FILE.mp4]
 
 Runs :func:`amot_cli.pipeline.track_sequence` (the code behind ``amot track``: decode thread,
 network thread, head decoding + tracker on the main thread, draw + H.264 encode thread) with
@@ -181,7 +181,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=[str(common.REPO / "models" / common.FP32_MODEL),
                                                     str(common.REPO / "models" / common.INT8_MODEL)])
-    ap.add_argument("--sizes", nargs="+", default=["672x384", "1088x608"], help="inputs, WIDTHxHEIGHT")
+    ap.add_argument("--sizes", nargs="+", default=["default", "1088x608"],
+                    help="inputs, WIDTHxHEIGHT, or 'default' (each model's own)")
     ap.add_argument("--video", default=None, help="a video to time on (default: the synthetic one)")
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--repeats", type=int, default=3)
@@ -198,11 +199,11 @@ def main(argv: list[str] | None = None) -> None:
     size = open_video(video).size
     video_desc = ((f"{size[0]}x{size[1]}, " if size else "") + ("given with --video" if args.video
                                                                  else "synthetic `uav`, seed 4000"))
-    sizes = [parse_input_size(s) for s in args.sizes]
     load_start = os.getloadavg()
     rows = []
     for model in map(Path, args.models):
-        for hw in sizes:
+        own = tuple(OnnxDetector(model, threads=1).meta.input_hw)
+        for hw in dict.fromkeys(own if s == "default" else parse_input_size(s) for s in args.sizes):
             for save, dec in itertools.product((False,) if args.no_video_runs else (False, True),
                                                args.decode_threads):
                 r = measure(model, hw, video, save, args.repeats, args.threads, dec)
