@@ -2,8 +2,6 @@
 full-width export (:mod:`export.thin`)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -12,9 +10,6 @@ torch = pytest.importorskip("torch")
 from amot_cli.detect.model_meta import ModelMeta  # noqa: E402
 from export.jde_small import DEFAULT_CLASSES, build, load_folded_onnx  # noqa: E402
 from export.thin import fit_thin, patches, ridge  # noqa: E402
-
-BUNDLED = Path(__file__).resolve().parents[1] / "models" / "amot-synth-s.onnx"
-
 
 def test_ridge_and_patches_hand_values() -> None:
     """ridge() recovers an exact linear map with its bias; patches() @ a flattened 3x3 kernel is
@@ -35,23 +30,33 @@ def test_ridge_and_patches_hand_values() -> None:
     np.testing.assert_allclose(got[:, 0].numpy(), conv.numpy())
 
 
-@pytest.mark.skipif(not BUNDLED.is_file(), reason="bundled model not present")
+def _full_network() -> torch.nn.Module:
+    """A jde-small-hcf with random weights, BatchNorm statistics and branches (none at zero)."""
+    torch.manual_seed(0)
+    full = build("jde-small-hcf", len(DEFAULT_CLASSES))
+    with torch.no_grad():
+        for m in full.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_var.uniform_(0.5, 2.0), m.running_mean.normal_(0.0, 0.1), m.bias.normal_(0.0, 0.1)
+        for conv in (full.fine, full.hm_context[2]):
+            torch.nn.init.normal_(conv.weight, std=0.05)
+    return full.eval()
+
+
 def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
-    """Fitted to the bundled model on real synthetic frames, the thin network's outputs are far
+    """Fitted to a full-width network on synthetic frames, the thin network's outputs are far
     closer to it than the same network before the fit; the fitted network survives ONNX export
     -> load_folded_onnx, its arch is recognised from the file, and a full-width file does not load."""
     pytest.importorskip("onnxruntime")
-    from amot_cli.detect.onnx_model import OnnxDetector
+    from amot_cli.detect.preprocess import preprocess
     from amot_cli.synth import render_frames
     from export.arch import jde_arch_of
     from export.onnx_export import export_onnx
 
-    full = build("jde-small-hcf", len(DEFAULT_CLASSES))
-    load_folded_onnx(full, str(BUNDLED))
-    full.eval()
-    det = OnnxDetector(BUNDLED, threads=1, input_hw=(192, 352))
+    meta = ModelMeta(input_hw=(192, 352), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    full = _full_network()
     frames = render_frames("uav", seed=7, num_frames=3, stride=5) + render_frames("hard", seed=8, num_frames=3, stride=5)
-    images = torch.from_numpy(np.concatenate([det.preprocess(f)[0] for f in frames]))
+    images = torch.from_numpy(np.concatenate([preprocess(f, meta)[0] for f in frames]))
     torch.manual_seed(0)
     thin = build("jde-small-thin", len(DEFAULT_CLASSES)).eval()
     thin.load_state_dict({k: v for k, v in full.state_dict().items() if k.startswith(("stem", "s4.", "s8", "s16", "s32"))},
@@ -67,13 +72,14 @@ def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
         err_after = float(((after[key] - ref[key]) ** 2).mean())
         assert err_after < 0.2 * err_before, (key, err_before, err_after)
     assert fit["head hm"] > 0.8 and fit["head id"] > 0.8
-    meta = ModelMeta(input_hw=(192, 352), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
     out = tmp_path / "thin.onnx"
     export_onnx(thin, out, meta)
     again = build("jde-small-thin", len(DEFAULT_CLASSES))
     assert load_folded_onnx(again, str(out)) == []
     with torch.no_grad():
         np.testing.assert_allclose(again.eval()(images[:1])["hm"].numpy(), after["hm"][:1].numpy(), atol=1e-4)
-    assert jde_arch_of(str(out)) == "jde-small-thin" and jde_arch_of(str(BUNDLED)) == "jde-small-hcf"
+    full_path = tmp_path / "full.onnx"
+    export_onnx(full, full_path, meta)
+    assert jde_arch_of(str(out)) == "jde-small-thin" and jde_arch_of(str(full_path)) == "jde-small-hcf"
     with pytest.raises(ValueError, match="does not fit"):
-        load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(BUNDLED))
+        load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(full_path))
