@@ -87,12 +87,16 @@ class JDESmall(nn.Module):
             self.fine = nn.Conv2d(w1, n4, 2, 2)
             nn.init.zeros_(self.fine.weight), nn.init.zeros_(self.fine.bias)
 
-    def forward(self, x: Tensor) -> dict[str, Tensor]:
+    def encode(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """The backbone's outputs at strides 2, 4, 8, 16, 32."""
         c2 = self.stem(x)
         c4 = self.s4(c2)
         c8 = self.s8(c4)
         c16 = self.s16(c8)
-        c32 = self.s32(c16)
+        return c2, c4, c8, c16, self.s32(c16)
+
+    def forward(self, x: Tensor) -> dict[str, Tensor]:
+        c2, c4, c8, c16, c32 = self.encode(x)
         feats = [lat(c) for lat, c in zip(self.lateral, (c4, c8, c16, c32))]
         if self.fine is not None:
             feats[0] = feats[0] + self.fine(c2)

@@ -88,11 +88,7 @@ def fit_thin(full: JDESmall, thin: JDESmall, images: Tensor, num_cells: int = 60
                          strict=False)
     n4 = thin.trunk[0].out_channels
     with torch.no_grad():
-        c2 = full.stem(images)
-        c4 = full.s4(c2)
-        c8 = full.s8(c4)
-        c16 = full.s16(c8)
-        c32 = full.s32(c16)
+        c2, c4, c8, c16, c32 = full.encode(images)
         feats = [lat(c) for lat, c in zip(full.lateral, (c4, c8, c16, c32))]
         top = feats[3]
         for level in (2, 1):

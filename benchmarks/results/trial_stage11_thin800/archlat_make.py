@@ -39,11 +39,7 @@ class Narrow4(JDESmall):
         self.fine = nn.Conv2d(16, n4, 2, 2)
 
     def forward(self, x):
-        c2 = self.stem(x)
-        c4 = self.s4(c2)
-        c8 = self.s8(c4)
-        c16 = self.s16(c8)
-        c32 = self.s32(c16)
+        c2, c4, c8, c16, c32 = self.encode(x)
         feats = [lat(c) for lat, c in zip(self.lateral, (c4, c8, c16, c32))]
         feats[0] = feats[0] + self.fine(c2)
         top = feats[3]
