@@ -33,7 +33,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from export.jde_small import JDESmall, build, load_folded_onnx
+from export.jde_small import ARCHS, JDESmall, build, load_folded_onnx
 
 
 def ridge(x_kd: Tensor, y_ko: Tensor, lam: float = 1e-3) -> tuple[Tensor, Tensor]:
@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from", dest="src", type=Path, default=Path("models/amot-synth-s.onnx"),
                     help="fp32 jde-small-hcf contract export")
     ap.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
-    ap.add_argument("--arch", default="jde-small-thin")
+    ap.add_argument("--arch", default="jde-small-thin", choices=[a for a, spec in ARCHS.items() if spec[4]],
+                    help="a JDE architecture with a narrower stride-4 part")
     ap.add_argument("--frames", type=int, default=8, help="frames per preset (uav, hard, easy)")
     ap.add_argument("--seed", type=int, default=7, help="first scene seed (validation uses 1000+)")
     args = ap.parse_args(argv)
@@ -163,7 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     det = OnnxDetector(args.src, threads=2)
     classes = list(det.meta.classes)
     full = build("jde-small-hcf", len(classes))
-    load_folded_onnx(full, str(args.src))
+    try:
+        load_folded_onnx(full, str(args.src))
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"--from {args.src}: not a jde-small-hcf export ({exc})") from None
     thin = build(args.arch, len(classes))
     full.eval(), thin.eval()
     frames = [f for k, preset in enumerate(("uav", "hard", "easy"))
