@@ -38,7 +38,8 @@ from export.jde_small import ARCHS, JDESmall, build, load_folded_onnx
 
 def ridge(x_kd: Tensor, y_ko: Tensor, lam: float = 1e-3) -> tuple[Tensor, Tensor]:
     """Least squares with a bias and a small ridge: (K, D) inputs, (K, O) targets ->
-    weight (O, D), bias (O,) minimising ||x w^T + b - y||^2 + lam * K * ||w||^2 / D."""
+    weight (O, D), bias (O,) minimising ||x w^T + b - y||^2 + lam * (trace(x^T x) / D) * ||w||^2
+    (the ridge scaled to the inputs' mean square; the bias is not penalised)."""
     x1 = torch.cat([x_kd, torch.ones(len(x_kd), 1, dtype=x_kd.dtype)], 1).double()
     gram = x1.T @ x1
     reg = lam * torch.trace(gram[:-1, :-1]) / x_kd.shape[1]
@@ -78,6 +79,13 @@ def r2(pred: Tensor, target: Tensor) -> float:
     return float(1 - ((pred - target) ** 2).sum() / ((target - target.mean(0)) ** 2).sum())
 
 
+def fit_layer(x_kd: Tensor, y_ko: Tensor, conv: nn.Conv2d, bn: nn.BatchNorm2d | None = None) -> float:
+    """Fit ``conv`` (and its BatchNorm) so that (K, D) inputs map to (K, O) targets; returns R^2."""
+    w, b = ridge(x_kd, y_ko)
+    set_conv(conv, w, b, bn)
+    return r2(x_kd @ w.T + b, y_ko)
+
+
 def fit_thin(full: JDESmall, thin: JDESmall, images: Tensor, num_cells: int = 60000,
              seed: int = 0) -> dict[str, float]:
     """Fit ``thin``'s stride-4 layers to ``full`` on ``images`` (N, 3, H, W); the backbone and
@@ -94,11 +102,11 @@ def fit_thin(full: JDESmall, thin: JDESmall, images: Tensor, num_cells: int = 60
         for level in (2, 1):
             top = full.smooth[level](F.interpolate(top, size=feats[level].shape[-2:], mode="nearest") + feats[level])
         top8 = top
-        up = F.interpolate(top8, size=feats[0].shape[-2:], mode="nearest")
-        skip = full.fine(c2)
-        x4 = up + feats[0] + skip
-        s = full.smooth[0](x4)
-        t = full.trunk(s)
+        x4 = F.interpolate(top8, size=feats[0].shape[-2:], mode="nearest") + feats[0] + full.fine(c2)
+        s_pre = pre_act(full.smooth[0], x4)
+        s = F.relu(s_pre)
+        t_pre = pre_act(full.trunk, s)
+        t = F.relu(t_pre)
         heads = {name: head(t) for name, head in full.heads.items()}
         ctx_hidden = full.hm_context[0](t)
         cells = torch.randperm(x4.shape[0] * x4.shape[2] * x4.shape[3],
@@ -112,37 +120,23 @@ def fit_thin(full: JDESmall, thin: JDESmall, images: Tensor, num_cells: int = 60
         fit["fused input (variance kept)"] = float(((x4_k - mean) @ proj.T).var(0).sum() / x4_k.var(0).sum())
         set_conv(thin.reduce, proj, -proj @ mean)
         set_conv(thin.fine, torch.einsum("jc,cikl->jikl", proj, full.fine.weight).flatten(1), proj @ full.fine.bias)
-        target = flat(feats[0], cells) @ proj.T
-        w, b = ridge(flat(c4, cells), target)
-        set_conv(thin.lateral[0][0], w, b, thin.lateral[0][1])
-        fit["lateral.0"] = r2(flat(c4, cells) @ w.T + b, target)
+        fit["lateral.0"] = fit_layer(flat(c4, cells), flat(feats[0], cells) @ proj.T, thin.lateral[0][0], thin.lateral[0][1])
         z = F.interpolate(thin.reduce(top8), size=feats[0].shape[-2:], mode="nearest") + thin.lateral[0](c4) + thin.fine(c2)
         # 2. smooth.0: the channels the trunk reads most
         use_s = (s.flatten(2).std((0, 2)) * full.trunk[0].weight.flatten(2).norm(dim=(0, 2))).argsort(descending=True)[:n4]
-        target = flat(pre_act(full.smooth[0], x4), cells)[:, use_s]
-        w, b = ridge(patches(z, 3, cells), target)
-        set_conv(thin.smooth[0][0], w, b, thin.smooth[0][1])
-        fit["smooth.0"] = r2(patches(z, 3, cells) @ w.T + b, target)
+        fit["smooth.0"] = fit_layer(patches(z, 3, cells), flat(s_pre, cells)[:, use_s], thin.smooth[0][0], thin.smooth[0][1])
         s_thin = thin.smooth[0](z)
         # 3. trunk: the channels the heads read most (each head normalised to an equal say)
         readers = [h.weight.flatten(1) for h in full.heads.values()] + [full.hm_context[0].weight.flatten(2).norm(dim=2)]
         say = sum(r.norm(dim=0) / r.norm() for r in readers)
         use_t = (t.flatten(2).std((0, 2)) * say).argsort(descending=True)[:n4]
-        target = flat(pre_act(full.trunk, s), cells)[:, use_t]
-        w, b = ridge(patches(s_thin, 3, cells), target)
-        set_conv(thin.trunk[0], w, b, thin.trunk[1])
-        fit["trunk"] = r2(patches(s_thin, 3, cells) @ w.T + b, target)
+        fit["trunk"] = fit_layer(patches(s_thin, 3, cells), flat(t_pre, cells)[:, use_t], thin.trunk[0], thin.trunk[1])
         t_thin = thin.trunk(s_thin)
         # 4. heads and the class context from the thin trunk
+        t_cells = flat(t_thin, cells)
         for name, head in thin.heads.items():
-            target = flat(heads[name], cells)
-            w, b = ridge(flat(t_thin, cells), target)
-            set_conv(head, w, b)
-            fit[f"head {name}"] = r2(flat(t_thin, cells) @ w.T + b, target)
-        target = flat(ctx_hidden, cells)
-        w, b = ridge(patches(t_thin, 3, cells), target)
-        set_conv(thin.hm_context[0], w, b)
-        fit["hm context"] = r2(patches(t_thin, 3, cells) @ w.T + b, target)
+            fit[f"head {name}"] = fit_layer(t_cells, flat(heads[name], cells), head)
+        fit["hm context"] = fit_layer(patches(t_thin, 3, cells), flat(ctx_hidden, cells), thin.hm_context[0])
         thin.hm_context[2].load_state_dict(full.hm_context[2].state_dict())
     return fit
 

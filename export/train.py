@@ -44,7 +44,7 @@ class TrainConfig:
     synth_vehicle_shares: tuple[float, float, float, float] | None = None
     mot_classes: str = "visdrone"
     init: str = "synth"                     # synth | coco | none | PATH.pt | PATH.onnx
-    arch: str = "jde-small"                 # jde-small | jde-small-hc | jde-small-hcf | jde-medium | nanodet (export.arch)
+    arch: str = "jde-small"                 # one of export.arch.arch_names()
     weights: Path | None = None             # nanodet: the TF.js weights package (npm tarball)
     classes: tuple[str, ...] = DEFAULT_CLASSES
     input_hw: tuple[int, int] = (384, 672)
