@@ -205,10 +205,12 @@ def test_random_maps_fall_back_and_the_engine_stops_summarising():
         np.testing.assert_array_equal(peaks.cells, _reference(q, frame.reid_map_dhw))
         summarised.append(resp.SUMMARY_KEY in frame.derived)
     # the first map is tried; then the failure streak (or the path timings) stop the summaries.
-    # Whatever the timings say (a loaded machine can make one dense map look dear), at most
-    # FAIL_STREAK summarised maps plus the one untimed dense map come before the skip
-    assert summarised[0] and not any(summarised[resp.FAIL_STREAK + 1:])
-    assert sum(summarised) <= resp.FAIL_STREAK
+    # Whatever the timings say, every summarised map fails and a dense map does not reset the
+    # streak, so at most FAIL_STREAK maps are summarised before SKIP_MAPS (> the maps left) are
+    # skipped; where the timed choice interleaves dense maps they may come later than map
+    # FAIL_STREAK (a loaded machine made one dense map look dear and failed a positional bound)
+    assert resp.SKIP_MAPS > len(summarised)  # the premise: a skip lasts past this test's maps
+    assert summarised[0] and sum(summarised) <= resp.FAIL_STREAK
     # a fresh engine (another tracker) starts summarising again: no state is shared
     frame = ReidFrame(rng.standard_normal((128, 3000)).astype(np.float32),
                       np.zeros((2, 3000), np.float32), (30, 100))
