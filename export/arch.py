@@ -78,9 +78,9 @@ def _init_path(init: str) -> Path:
 
 def jde_arch_of(init: str) -> str:
     """The JDE architecture ``--init`` holds (``amot train``'s default ``--arch``): a checkpoint's
-    recorded ``arch``; for an ONNX export the one whose neck width, ``hm`` context width and
-    stride-2 skip (present or not) match its weights; ``jde-small`` for ``none`` or a path that
-    is not there (its error comes from :func:`initialise`)."""
+    recorded ``arch``; for an ONNX export the one whose neck widths, ``hm`` context width,
+    stride-2 skip and stride-8 ``id`` conv (present or not) match its weights; ``jde-small`` for
+    ``none`` or a path that is not there (its error comes from :func:`initialise`)."""
     path = _init_path(init)
     if init == "none" or not path.is_file():
         return "jde-small"
@@ -96,9 +96,10 @@ def jde_arch_of(init: str) -> str:
     neck4 = shapes.get("model.heads.wh.weight", (0, 0))[1]
     neck = shapes.get("model.reduce.weight", (neck4, neck4))[1]
     hidden = shapes.get("model.hm_context.0.weight", (0,))[0]
-    fine = "model.fine.weight" in shapes
-    return next((name for name, (_, n, h, f, n4) in JDE_ARCHS.items()
-                 if (n, h, f, n4 or n) == (neck, hidden, fine, neck4)), "jde-small")
+    fine, id8 = "model.fine.weight" in shapes, "model.id8.weight" in shapes
+    return next((name for name, spec in JDE_ARCHS.items()
+                 if (spec.neck, spec.hm_hidden, spec.fine, spec.neck4 or spec.neck, spec.id8)
+                 == (neck, hidden, fine, neck4, id8)), "jde-small")
 
 
 def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:

@@ -22,11 +22,18 @@ upsampling, and the stride-4 lateral, skip, smooth, trunk, heads and class conte
 at ``neck4``. At 32 of 64 channels the stride-4 convs cost a quarter, which buys a larger
 input: see :mod:`export.thin` for the initialisation from a full-width model.
 
+``id8`` (arch ``jde-small-thin-id8``) lets the ``id`` head read the 64-channel stride-8 neck too:
+a 1x1 conv (neck -> reid_dim) at stride 8, upsampled (nearest) and summed into the ``id`` 1x1's
+output, so the embedding is not carried by the narrow stride-4 trunk alone. It starts at zero,
+so a ``jde-small-thin`` file loads into it unchanged.
+
 Plain 3x3 convolutions rather than depthwise-separable ones: measured here with onnxruntime
 on 2 cores at 384x672, a depthwise-separable variant of similar cost gained nothing from int8
 (QDQ depthwise kernels are memory-bound), while this design runs ~2.5x faster in int8.
 """
 from __future__ import annotations
+
+from typing import NamedTuple
 
 from torch import Tensor, nn
 from torch.nn import functional as F
@@ -62,7 +69,7 @@ class JDESmall(nn.Module):
 
     def __init__(self, num_classes: int = len(DEFAULT_CLASSES), reid_dim: int = 128,
                  widths: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192), neck: int = 64,
-                 hm_hidden: int = 0, fine: bool = False, neck4: int = 0) -> None:
+                 hm_hidden: int = 0, fine: bool = False, neck4: int = 0, id8: bool = False) -> None:
         super().__init__()
         w1, w2, w3, w4, w5 = widths
         n4 = neck4 or neck  # channels of the stride-4 part
@@ -86,6 +93,10 @@ class JDESmall(nn.Module):
         if fine:
             self.fine = nn.Conv2d(w1, n4, 2, 2)
             nn.init.zeros_(self.fine.weight), nn.init.zeros_(self.fine.bias)
+        self.id8: nn.Conv2d | None = None
+        if id8:
+            self.id8 = nn.Conv2d(neck, reid_dim, 1)
+            nn.init.zeros_(self.id8.weight), nn.init.zeros_(self.id8.bias)
 
     def encode(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """The backbone's outputs at strides 2, 4, 8, 16, 32."""
@@ -106,10 +117,16 @@ class JDESmall(nn.Module):
                 top = self.reduce(top)  # to the stride-4 width, before the upsampling
             top = F.interpolate(top, size=feats[level].shape[-2:], mode="nearest") + feats[level]
             top = self.smooth[level](top)
+            if level == 1:
+                top8 = top  # the stride-8 neck, (N, neck, H/8, W/8)
         trunk = self.trunk(top)
         out = {name: head(trunk) for name, head in self.heads.items()}
         if self.hm_context is not None:
             out["hm"] = out["hm"] + self.hm_context(trunk)
+        if self.id8 is not None:
+            # a constant factor, not trunk's size: a Shape of the trunk would pull it into the
+            # float id path when quantizing (export.quantize.head_nodes)
+            out["id"] = out["id"] + F.interpolate(self.id8(top8), scale_factor=2.0, mode="nearest")
         return out
 
 
@@ -117,21 +134,32 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-# name -> (backbone widths, neck channels, hm context channels, stride-2 skip, stride-4 channels
-# (0: the neck's)); jde-small was amot-synth-s through stage 8, jde-small-hc stage 9,
-# jde-small-hcf since stage 10
-ARCHS: dict[str, tuple[tuple[int, int, int, int, int], int, int, bool, int]] = {
-    "jde-small": ((16, 32, 64, 128, 192), 64, 0, False, 0),
-    "jde-small-hc": ((16, 32, 64, 128, 192), 64, 32, False, 0),
-    "jde-small-hcf": ((16, 32, 64, 128, 192), 64, 32, True, 0),
-    "jde-small-thin": ((16, 32, 64, 128, 192), 64, 32, True, 32),
-    "jde-medium": ((24, 48, 96, 192, 256), 96, 0, False, 0),
+class JdeSpec(NamedTuple):
+    """One JDE architecture: :class:`JDESmall`'s constructor arguments after the class count."""
+
+    widths: tuple[int, int, int, int, int]  # backbone channels at strides 2..32
+    neck: int  # neck channels
+    hm_hidden: int = 0  # hm class-context channels (0: none)
+    fine: bool = False  # the stride-2 skip
+    neck4: int = 0  # stride-4 channels (0: the neck's)
+    id8: bool = False  # the id head also reads the stride-8 neck
+
+
+# jde-small was amot-synth-s through stage 8, jde-small-hc stage 9, jde-small-hcf since stage 10
+_SMALL = (16, 32, 64, 128, 192)
+ARCHS: dict[str, JdeSpec] = {
+    "jde-small": JdeSpec(_SMALL, 64),
+    "jde-small-hc": JdeSpec(_SMALL, 64, 32),
+    "jde-small-hcf": JdeSpec(_SMALL, 64, 32, True),
+    "jde-small-thin": JdeSpec(_SMALL, 64, 32, True, 32),
+    "jde-small-thin-id8": JdeSpec(_SMALL, 64, 32, True, 32, True),
+    "jde-medium": JdeSpec((24, 48, 96, 192, 256), 96),
 }
 
 
 def build(arch: str, num_classes: int, reid_dim: int = 128) -> JDESmall:
-    widths, neck, hm_hidden, fine, neck4 = ARCHS[arch]
-    return JDESmall(num_classes, reid_dim, widths, neck, hm_hidden, fine, neck4)
+    spec = ARCHS[arch]
+    return JDESmall(num_classes, reid_dim, spec.widths, spec.neck, spec.hm_hidden, spec.fine, spec.neck4, spec.id8)
 
 
 def _module_path(conv_output: str) -> str:
@@ -149,7 +177,8 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     ``model``: each conv gets the folded weight x sqrt(1 + eps) and its BatchNorm becomes
     mean 0, var 1, gamma 1, beta = the folded bias, which reproduces the ONNX exactly while
     the BatchNorm statistics stay frozen (train with :func:`freeze_batchnorm`).
-    A ``hm_context`` branch or ``fine`` skip the file lacks keeps its initialisation (zero output).
+    A ``hm_context`` branch, ``fine`` skip or ``id8`` conv the file lacks keeps its initialisation
+    (zero output).
     Returns the head names whose shapes differ from ``model`` (left as initialised)."""
     import onnx
     import torch
@@ -164,13 +193,14 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     with torch.no_grad():
         for node in (n for n in graph.node if n.op_type == "Conv"):
             wname = node.input[1]
-            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine.", "model.reduce."))
+            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine.", "model.reduce.", "model.id8."))
             name = wname[len("model."):-len(".weight")] if unfolded else _module_path(node.output[0])
             w, b = inits[node.input[1]].copy(), inits[node.input[2]].copy()
             conv = modules.get(name)
             if unfolded:
                 if not name.startswith("heads.") and (conv is None or tuple(conv.weight.shape) != w.shape):
-                    what = {"hm_context": "hm context", "fine": "stride-2 skip"}.get(name.split(".")[0], "stride-4")
+                    what = {"hm_context": "hm context", "fine": "stride-2 skip",
+                            "id8": "stride-8 id"}.get(name.split(".")[0], "stride-4")
                     raise ValueError(f"{path}: its {what} conv {name} {w.shape} does not fit this architecture")
                 if conv is None or tuple(conv.weight.shape) != w.shape:
                     skipped.append(name.split(".")[1])

@@ -16,7 +16,9 @@ error of the layers before it):
    the trunk weights reading them), fitted on the thin fused input (3x3 patches).
 3. ``trunk``: the ``neck4`` channels the heads read most, fitted likewise.
 4. the ``hm``/``wh``/``reg``/``id`` heads and the class-context branch's 3x3: fitted to the
-   full network's values from the thin trunk (the context's last 1x1 is copied).
+   full network's values from the thin trunk (the context's last 1x1 is copied); with an
+   ``id8`` conv (``jde-small-thin-id8``), ``id`` is fitted from the thin trunk and the
+   upsampled stride-8 neck together.
 
 Fitted on frames of ``amot synth`` scenes (seeds disjoint from validation) at the full
 model's input size; written as an ``amot train`` checkpoint for ``--init`` (BatchNorm
@@ -135,7 +137,14 @@ def fit_thin(full: JDESmall, thin: JDESmall, images: Tensor, num_cells: int = 60
         # 4. heads and the class context from the thin trunk
         t_cells = flat(t_thin, cells)
         for name, head in thin.heads.items():
-            fit[f"head {name}"] = fit_layer(t_cells, flat(heads[name], cells), head)
+            if name != "id" or thin.id8 is None:
+                fit[f"head {name}"] = fit_layer(t_cells, flat(heads[name], cells), head)
+        if thin.id8 is not None:  # id = head(trunk) + up(id8(top8)): one least-squares fit of both
+            up8 = flat(F.interpolate(top8, size=t_thin.shape[-2:], mode="nearest"), cells)
+            w, b = ridge(torch.cat([t_cells, up8], 1), flat(heads["id"], cells))
+            set_conv(thin.heads["id"], w[:, :n4], b)
+            set_conv(thin.id8, w[:, n4:], torch.zeros_like(b))
+            fit["head id + stride-8 id"] = r2(t_cells @ w[:, :n4].T + up8 @ w[:, n4:].T + b, flat(heads["id"], cells))
         fit["hm context"] = fit_layer(patches(t_thin, 3, cells), flat(ctx_hidden, cells), thin.hm_context[0])
         thin.hm_context[2].load_state_dict(full.hm_context[2].state_dict())
     return fit
@@ -149,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from", dest="src", type=Path, default=Path("models/amot-synth-s.onnx"),
                     help="fp32 jde-small-hcf contract export")
     ap.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
-    ap.add_argument("--arch", default="jde-small-thin", choices=[a for a, spec in ARCHS.items() if spec[4]],
+    ap.add_argument("--arch", default="jde-small-thin", choices=[a for a, spec in ARCHS.items() if spec.neck4],
                     help="a JDE architecture with a narrower stride-4 part")
     ap.add_argument("--frames", type=int, default=8, help="frames per preset (uav, hard, easy)")
     ap.add_argument("--seed", type=int, default=7, help="first scene seed (validation uses 1000+)")

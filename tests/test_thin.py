@@ -1,5 +1,6 @@
-"""``jde-small-thin`` (the half-width stride-4 part) and its least-squares initialisation from a
-full-width export (:mod:`export.thin`)."""
+"""``jde-small-thin`` (the half-width stride-4 part), ``jde-small-thin-id8`` (its ``id`` head also
+reading the stride-8 neck) and their least-squares initialisation from a full-width export
+(:mod:`export.thin`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,6 +11,7 @@ torch = pytest.importorskip("torch")
 from amot_cli.detect.model_meta import ModelMeta  # noqa: E402
 from export.jde_small import DEFAULT_CLASSES, build, load_folded_onnx  # noqa: E402
 from export.thin import fit_thin, patches, ridge  # noqa: E402
+
 
 def test_ridge_and_patches_hand_values() -> None:
     """ridge() recovers an exact linear map with its bias; patches() @ a flattened 3x3 kernel is
@@ -43,20 +45,25 @@ def _full_network() -> torch.nn.Module:
     return full.eval()
 
 
+def _images(meta: ModelMeta) -> torch.Tensor:
+    from amot_cli.detect.preprocess import preprocess
+    from amot_cli.synth import render_frames
+
+    frames = render_frames("uav", seed=7, num_frames=3, stride=5) + render_frames("hard", seed=8, num_frames=3, stride=5)
+    return torch.from_numpy(np.concatenate([preprocess(f, meta)[0] for f in frames]))
+
+
 def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
     """Fitted to a full-width network on synthetic frames, the thin network's outputs are far
     closer to it than the same network before the fit; the fitted network survives ONNX export
     -> load_folded_onnx, its arch is recognised from the file, and a full-width file does not load."""
     pytest.importorskip("onnxruntime")
-    from amot_cli.detect.preprocess import preprocess
-    from amot_cli.synth import render_frames
     from export.arch import jde_arch_of
     from export.onnx_export import export_onnx
 
     meta = ModelMeta(input_hw=(192, 352), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
     full = _full_network()
-    frames = render_frames("uav", seed=7, num_frames=3, stride=5) + render_frames("hard", seed=8, num_frames=3, stride=5)
-    images = torch.from_numpy(np.concatenate([preprocess(f, meta)[0] for f in frames]))
+    images = _images(meta)
     torch.manual_seed(0)
     thin = build("jde-small-thin", len(DEFAULT_CLASSES)).eval()
     thin.load_state_dict({k: v for k, v in full.state_dict().items() if k.startswith(("stem", "s4.", "s8", "s16", "s32"))},
@@ -83,3 +90,46 @@ def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
     assert jde_arch_of(str(out)) == "jde-small-thin" and jde_arch_of(str(full_path)) == "jde-small-hcf"
     with pytest.raises(ValueError, match="does not fit"):
         load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(full_path))
+
+
+def test_id8_starts_as_thin_fits_the_id_map_better_and_keeps_the_trunk_int8(tmp_path) -> None:
+    """jde-small-thin-id8 with a jde-small-thin file's weights (its stride-8 id conv at zero) gives
+    that file's outputs exactly; fitted to the same full network, its id map (trunk + stride-8 neck,
+    one least-squares fit) fits at least as well as the trunk alone, and the other layers' fits are
+    the thin network's. Exported, it is recognised as jde-small-thin-id8, a thin file loads into it,
+    it does not load into jde-small-thin, and int8 quantization keeps only the id path float (the
+    two id convs, the upsampling and the sum), not the trunk the upsampling's size could pull in."""
+    pytest.importorskip("onnxruntime")
+    from export.arch import jde_arch_of
+    from export.onnx_export import export_onnx
+    from export.quantize import head_nodes
+
+    onnx = pytest.importorskip("onnx")
+    meta = ModelMeta(input_hw=(192, 352), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    full, images = _full_network(), _images(meta)
+    thin = build("jde-small-thin", len(DEFAULT_CLASSES)).eval()
+    id8 = build("jde-small-thin-id8", len(DEFAULT_CLASSES)).eval()
+    with torch.no_grad():
+        fit_thin_r2 = fit_thin(full, thin, images, num_cells=20000)
+        missing = id8.load_state_dict(thin.state_dict(), strict=False).missing_keys
+        assert sorted(missing) == ["id8.bias", "id8.weight"]
+        for key, value in thin(images[:2]).items():
+            np.testing.assert_array_equal(id8(images[:2])[key].numpy(), value.numpy())
+        fit_id8_r2 = fit_thin(full, id8, images, num_cells=20000)
+        ref_id, thin_id, id8_id = full(images)["id"], thin(images)["id"], id8(images)["id"]
+    assert fit_id8_r2["head id + stride-8 id"] >= fit_thin_r2["head id"] - 1e-4
+    assert float(id8.id8.weight.detach().abs().max()) > 0  # the stride-8 conv carries part of the fit
+    assert float(((id8_id - ref_id) ** 2).mean()) <= float(((thin_id - ref_id) ** 2).mean()) * 1.01
+    for name in ("smooth.0", "trunk", "head hm", "hm context"):
+        assert fit_id8_r2[name] == pytest.approx(fit_thin_r2[name], abs=1e-6)
+    out, thin_out = tmp_path / "id8.onnx", tmp_path / "thin.onnx"
+    export_onnx(id8, out, meta)
+    export_onnx(thin, thin_out, meta)
+    assert jde_arch_of(str(out)) == "jde-small-thin-id8" and jde_arch_of(str(thin_out)) == "jde-small-thin"
+    assert load_folded_onnx(build("jde-small-thin-id8", len(DEFAULT_CLASSES)), str(thin_out)) == []
+    with pytest.raises(ValueError, match="stride-8 id conv id8 .* does not fit"):
+        load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(out))
+    graph = onnx.load(str(out))
+    ops = {n.name: n.op_type for n in graph.graph.node}
+    float_id = [n for n in head_nodes(graph, ["id"]) if ops.get(n) != "Constant"]  # (the scales)
+    assert sorted(ops[n] for n in float_id) == ["Add", "Conv", "Conv", "Resize"], float_id
