@@ -9,6 +9,7 @@ training forward, the contract metadata and runner used by validation, and the O
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Callable, Iterable, Protocol
 
@@ -100,6 +101,28 @@ def jde_arch_of(init: str) -> str:
     return next((name for name, spec in JDE_ARCHS.items()
                  if (spec.neck, spec.hm_hidden, spec.fine, spec.neck4 or spec.neck, spec.id8)
                  == (neck, hidden, fine, neck4, id8)), "jde-small")
+
+
+def input_hw_of(init: str | Path) -> tuple[int, int] | None:
+    """The letterbox (H, W) a model was made for: an ONNX export's ``amot.input_size``, an
+    ``amot train`` checkpoint's recorded ``input_hw``; None for ``none``/``coco``, a path that
+    is not there, or a file that records none (``amot train --input``'s default then applies)."""
+    path = _init_path(str(init))
+    if str(init) in ("none", "coco") or not path.is_file():
+        return None
+    try:
+        if path.suffix == ".onnx":
+            import onnx
+
+            props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+            text = props.get("amot.input_size", "")
+        else:
+            config = read_run_checkpoint(path, "--init").get("config", {})
+            text = str(config.get("input_hw", "")) if isinstance(config, dict) else ""
+    except Exception:  # not ONNX / not a checkpoint: initialise() says so in one line
+        return None
+    sizes = [int(v) for v in re.findall(r"\d+", text)]
+    return (sizes[0], sizes[1]) if len(sizes) == 2 and min(sizes) > 0 else None
 
 
 def initialise(cfg, model: torch.nn.Module, echo: Callable[[str], None]) -> bool:
@@ -213,4 +236,4 @@ def get_arch(name: str) -> Arch:
     raise AmotError(f"--arch {name}: choose from {', '.join(arch_names())}")
 
 
-__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "jde_arch_of", "transfer_hm"]
+__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "input_hw_of", "jde_arch_of", "transfer_hm"]

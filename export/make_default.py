@@ -15,6 +15,7 @@ import torch
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.sizes import parse_wh
 from amot_cli.synth import render_frames
+from export.arch import input_hw_of
 from export.jde_small import DEFAULT_CLASSES, build, count_parameters
 from export.onnx_export import export_onnx
 from export.quantize import quantize_int8
@@ -26,7 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", type=Path, required=True)
     ap.add_argument("--out-dir", type=Path, default=Path("models"))
-    ap.add_argument("--input", default="672x384", help="default letterbox size WIDTHxHEIGHT")
+    ap.add_argument("--input", default=None,
+                    help="default letterbox size WIDTHxHEIGHT (default: the checkpoint's training input)")
     ap.add_argument("--calib-seed", type=int, default=7)
     ap.add_argument("--calib-frames", type=int, default=48)
     args = ap.parse_args(argv)
@@ -36,7 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     model = build(ck.get("arch", "jde-small"), len(classes))
     model.load_state_dict(ck["model"])
     model.eval()
-    w, h = parse_wh(args.input, "--input", multiple_of=32)
+    if args.input is None:
+        h, w = input_hw_of(args.checkpoint) or (384, 672)
+    else:
+        w, h = parse_wh(args.input, "--input", multiple_of=32)
     init = ck.get("config", {}).get("init", "none")
     how = ("trained from scratch" if init == "none" else
            "fine-tuned from the previous amot-synth-s" if init == "synth" else f"fine-tuned from {init}")

@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: R^2 {value:.3f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"model": thin.state_dict(), "arch": args.arch, "classes": classes, "bn_frozen": True,
-                "step": 0, "config": {"init": str(args.src)}}, args.out)
+                "step": 0, "config": {"init": str(args.src), "input_hw": str(det.meta.input_hw)}}, args.out)
     print(f"wrote {args.out}")
     return 0
 

@@ -363,6 +363,14 @@ def test_hm_context_branch_starts_as_its_source_and_round_trips(tmp_path) -> Non
     (tmp_path / "junk.onnx").write_bytes(b"not onnx")
     assert jde_arch_of(str(out)) == "jde-small-hc" and jde_arch_of(str(path)) == "jde-small"
     assert jde_arch_of(str(tmp_path / "junk.onnx")) == jde_arch_of("none") == "jde-small"
+    from export.arch import input_hw_of  # and its default --input follows the file's input size
+
+    ck = tmp_path / "run.pt"
+    torch.save({"model": {}, "config": {"input_hw": str((448, 800))}}, ck)
+    assert input_hw_of(out) == meta.input_hw and input_hw_of(ck) == (448, 800)
+    torch.save({"model": {}, "config": {"init": "x"}}, ck)  # a checkpoint that records none
+    assert input_hw_of(ck) is None and input_hw_of(tmp_path / "junk.onnx") is None
+    assert input_hw_of("none") is input_hw_of("coco") is input_hw_of(tmp_path / "missing.pt") is None
 
 
 def test_stride2_skip_starts_as_its_source_and_round_trips(tmp_path) -> None:

@@ -59,19 +59,21 @@ def test_bad_options_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureF
 
 
 def test_resume_continues_the_run_where_it_stopped(tmp_path: Path, capsys) -> None:
+    """--resume continues the steps, the log and the run's own letterbox (not --input's default)."""
     import torch
 
     run = tmp_path / "run"
-    args = ["train", "--out", run, "--batch", "1", "--input", "160x96", "--crop", "160x96", "--workers", "0",
+    args = ["train", "--out", run, "--batch", "1", "--crop", "160x96", "--workers", "0",
             "--threads", "1", "--log-every", "1", "--ckpt-every", "1", "--no-int8", "--init", "none"]
-    assert run_amot(args + ["--steps", "2"]) == 0
-    assert run_amot(args + ["--steps", "3"]) == 2  # a fresh start into the run folder is refused
+    assert run_amot(args + ["--input", "160x96", "--steps", "2"]) == 0
+    assert run_amot(args + ["--input", "160x96", "--steps", "3"]) == 2  # a fresh start into the run folder is refused
     capsys.readouterr()
     assert run_amot(args + ["--steps", "3", "--resume"]) == 0
     assert "resumed" in capsys.readouterr().out
     steps = [json.loads(line)["step"] for line in (run / "train.log").read_text().splitlines()]
     assert steps == [1, 2, 3]
-    assert torch.load(run / "last.pt", weights_only=False)["step"] == 3
+    last = torch.load(run / "last.pt", weights_only=False)
+    assert last["step"] == 3 and last["config"]["input_hw"] == "(96, 160)"
 
 
 def _fake_run(out: Path, arch: str) -> None:
