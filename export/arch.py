@@ -117,10 +117,20 @@ def input_hw_of(init: str | Path) -> tuple[int, int] | None:
             props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
             text = props.get("amot.input_size", "")
         else:
-            config = read_run_checkpoint(path, "--init").get("config", {})
-            text = str(config.get("input_hw", "")) if isinstance(config, dict) else ""
+            return recorded_input_hw(read_run_checkpoint(path, "--init"))
     except Exception:  # not ONNX / not a checkpoint: initialise() says so in one line
         return None
+    return _parse_hw(text)
+
+
+def recorded_input_hw(checkpoint: dict) -> tuple[int, int] | None:
+    """The (H, W) an ``amot train`` checkpoint dict records in its ``config`` (None if none)."""
+    config = checkpoint.get("config", {})
+    return _parse_hw(str(config.get("input_hw", ""))) if isinstance(config, dict) else None
+
+
+def _parse_hw(text: str) -> tuple[int, int] | None:
+    """'384x672' or '(384, 672)' -> (384, 672); None for anything else."""
     sizes = [int(v) for v in re.findall(r"\d+", text)]
     return (sizes[0], sizes[1]) if len(sizes) == 2 and min(sizes) > 0 else None
 
@@ -236,4 +246,4 @@ def get_arch(name: str) -> Arch:
     raise AmotError(f"--arch {name}: choose from {', '.join(arch_names())}")
 
 
-__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "input_hw_of", "jde_arch_of", "transfer_hm"]
+__all__ = ["Arch", "JdeArch", "arch_names", "count_parameters", "get_arch", "initialise", "input_hw_of", "jde_arch_of", "recorded_input_hw", "transfer_hm"]

@@ -15,7 +15,7 @@ import torch
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.sizes import parse_wh
 from amot_cli.synth import render_frames
-from export.arch import input_hw_of
+from export.arch import recorded_input_hw
 from export.jde_small import DEFAULT_CLASSES, build, count_parameters
 from export.onnx_export import export_onnx
 from export.quantize import quantize_int8
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     model.load_state_dict(ck["model"])
     model.eval()
     if args.input is None:
-        h, w = input_hw_of(args.checkpoint) or (384, 672)
+        h, w = recorded_input_hw(ck) or (384, 672)  # the size it was trained at
     else:
         w, h = parse_wh(args.input, "--input", multiple_of=32)
     init = ck.get("config", {}).get("init", "none")

@@ -141,10 +141,11 @@ def fit_thin(full: JDESmall, thin: JDESmall, images: Tensor, num_cells: int = 60
                 fit[f"head {name}"] = fit_layer(t_cells, flat(heads[name], cells), head)
         if thin.id8 is not None:  # id = head(trunk) + up(id8(top8)): one least-squares fit of both
             up8 = flat(F.interpolate(top8, size=t_thin.shape[-2:], mode="nearest"), cells)
-            w, b = ridge(torch.cat([t_cells, up8], 1), flat(heads["id"], cells))
+            x_kd, y_ko = torch.cat([t_cells, up8], 1), flat(heads["id"], cells)
+            w, b = ridge(x_kd, y_ko)
             set_conv(thin.heads["id"], w[:, :n4], b)
             set_conv(thin.id8, w[:, n4:], torch.zeros_like(b))
-            fit["head id + stride-8 id"] = r2(t_cells @ w[:, :n4].T + up8 @ w[:, n4:].T + b, flat(heads["id"], cells))
+            fit["head id + stride-8 id"] = r2(x_kd @ w.T + b, y_ko)
         fit["hm context"] = fit_layer(patches(t_thin, 3, cells), flat(ctx_hidden, cells), thin.hm_context[0])
         thin.hm_context[2].load_state_dict(full.hm_context[2].state_dict())
     return fit
