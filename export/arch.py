@@ -53,13 +53,14 @@ def transfer_hm(model: torch.nn.Module, state: dict[str, torch.Tensor], src_clas
     Returns the classes that were copied."""
     own = model.state_dict()
     copied = [c for c in dst_classes if c in src_classes]
-    for key in ("heads.hm.weight", "heads.hm.bias", "hm_context.2.weight", "hm_context.2.bias"):
+    for key in ("heads.hm.weight", "heads.hm.bias", "hm_context.2.weight", "hm_context.2.bias",
+                "hm8.2.weight", "hm8.2.bias"):
         if key in state and key in own:
             new = own[key].clone()
             for c in copied:
                 new[dst_classes.index(c)] = state[key][src_classes.index(c)]
             state = {**state, key: new}
-    for branch in ("hm_context.", "fine."):  # zero-output branches the source lacks
+    for branch in ("hm_context.", "fine.", "hm8."):  # zero-output branches the source lacks
         if not any(k.startswith(branch) for k in state):
             state = {**state, **{k: v for k, v in own.items() if k.startswith(branch)}}
     problems = state_mismatch(model, state)
@@ -80,7 +81,7 @@ def _init_path(init: str) -> Path:
 def jde_arch_of(init: str) -> str:
     """The JDE architecture ``--init`` holds (``amot train``'s default ``--arch``): a checkpoint's
     recorded ``arch``; for an ONNX export the one whose neck widths, ``hm`` context width,
-    stride-2 skip and stride-8 ``id`` conv (present or not) match its weights; ``jde-small`` for
+    stride-2 skip, stride-8 ``id`` conv (present or not) and stride-8 ``hm`` context match its weights; ``jde-small`` for
     ``none`` or a path that is not there (its error comes from :func:`initialise`)."""
     path = _init_path(init)
     if init == "none" or not path.is_file():
@@ -98,9 +99,10 @@ def jde_arch_of(init: str) -> str:
     neck = shapes.get("model.reduce.weight", (neck4, neck4))[1]
     hidden = shapes.get("model.hm_context.0.weight", (0,))[0]
     fine, id8 = "model.fine.weight" in shapes, "model.id8.weight" in shapes
+    hm8 = shapes.get("model.hm8.0.weight", (0,))[0]
     return next((name for name, spec in JDE_ARCHS.items()
-                 if (spec.neck, spec.hm_hidden, spec.fine, spec.neck4 or spec.neck, spec.id8)
-                 == (neck, hidden, fine, neck4, id8)), "jde-small")
+                 if (spec.neck, spec.hm_hidden, spec.fine, spec.neck4 or spec.neck, spec.id8, spec.hm8)
+                 == (neck, hidden, fine, neck4, id8, hm8)), "jde-small")
 
 
 def input_hw_of(init: str | Path) -> tuple[int, int] | None:

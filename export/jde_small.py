@@ -27,6 +27,14 @@ a 1x1 conv (neck -> reid_dim) at stride 8, upsampled (nearest) and summed into t
 output, so the embedding is not carried by the narrow stride-4 trunk alone. It starts at zero,
 so a ``jde-small-thin`` file loads into it unchanged.
 
+``hm8 > 0`` (arch ``jde-small-thin-id8-hc8``) gives the class decision the 64-channel stride-8
+neck too: a second class-context branch, 1x1 conv (neck -> hm8) + ReLU + 1x1 (hm8 -> C) at
+stride 8, upsampled (nearest) and summed into the ``hm`` logits. The thin net's own class
+context reads only the 32-channel trunk, and its measured losses were van/car confusions. 1x1,
+not 3x3: a 3x3 (64 -> 32) there put the int8 network at x1.20 of stage 8's, issue 10's cap
+(``benchmarks/results/trial_stage11c_hc8/``); the stride-8 neck's own receptive field is wide.
+Its last conv starts at zero, so a ``jde-small-thin-id8`` file loads into it unchanged.
+
 Plain 3x3 convolutions rather than depthwise-separable ones: measured here with onnxruntime
 on 2 cores at 384x672, a depthwise-separable variant of similar cost gained nothing from int8
 (QDQ depthwise kernels are memory-bound), while this design runs ~2.5x faster in int8.
@@ -69,7 +77,8 @@ class JDESmall(nn.Module):
 
     def __init__(self, num_classes: int = len(DEFAULT_CLASSES), reid_dim: int = 128,
                  widths: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192), neck: int = 64,
-                 hm_hidden: int = 0, fine: bool = False, neck4: int = 0, id8: bool = False) -> None:
+                 hm_hidden: int = 0, fine: bool = False, neck4: int = 0, id8: bool = False,
+                 hm8: int = 0) -> None:
         super().__init__()
         w1, w2, w3, w4, w5 = widths
         n4 = neck4 or neck  # channels of the stride-4 part
@@ -97,6 +106,11 @@ class JDESmall(nn.Module):
         if id8:
             self.id8 = nn.Conv2d(neck, reid_dim, 1)
             nn.init.zeros_(self.id8.weight), nn.init.zeros_(self.id8.bias)
+        self.hm8: nn.Sequential | None = None
+        if hm8:
+            self.hm8 = nn.Sequential(nn.Conv2d(neck, hm8, 1), nn.ReLU(inplace=True),
+                                     nn.Conv2d(hm8, num_classes, 1))
+            nn.init.zeros_(self.hm8[2].weight), nn.init.zeros_(self.hm8[2].bias)
 
     def encode(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """The backbone's outputs at strides 2, 4, 8, 16, 32."""
@@ -127,6 +141,8 @@ class JDESmall(nn.Module):
             # a constant factor, not trunk's size: a Shape of the trunk would pull it into the
             # float id path when quantizing (export.quantize.head_nodes)
             out["id"] = out["id"] + F.interpolate(self.id8(top8), scale_factor=2.0, mode="nearest")
+        if self.hm8 is not None:
+            out["hm"] = out["hm"] + F.interpolate(self.hm8(top8), scale_factor=2.0, mode="nearest")
         return out
 
 
@@ -143,6 +159,7 @@ class JdeSpec(NamedTuple):
     fine: bool = False  # the stride-2 skip
     neck4: int = 0  # stride-4 channels (0: the neck's)
     id8: bool = False  # the id head also reads the stride-8 neck
+    hm8: int = 0  # stride-8 hm class-context channels (0: none)
 
 
 # jde-small was amot-synth-s through stage 8, jde-small-hc stage 9, jde-small-hcf since stage 10
@@ -153,13 +170,15 @@ ARCHS: dict[str, JdeSpec] = {
     "jde-small-hcf": JdeSpec(_SMALL, 64, 32, True),
     "jde-small-thin": JdeSpec(_SMALL, 64, 32, True, 32),
     "jde-small-thin-id8": JdeSpec(_SMALL, 64, 32, True, 32, True),
+    "jde-small-thin-id8-hc8": JdeSpec(_SMALL, 64, 32, True, 32, True, 32),
     "jde-medium": JdeSpec((24, 48, 96, 192, 256), 96),
 }
 
 
 def build(arch: str, num_classes: int, reid_dim: int = 128) -> JDESmall:
     spec = ARCHS[arch]
-    return JDESmall(num_classes, reid_dim, spec.widths, spec.neck, spec.hm_hidden, spec.fine, spec.neck4, spec.id8)
+    return JDESmall(num_classes, reid_dim, spec.widths, spec.neck, spec.hm_hidden, spec.fine, spec.neck4, spec.id8,
+                    spec.hm8)
 
 
 def _module_path(conv_output: str) -> str:
@@ -177,7 +196,7 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     ``model``: each conv gets the folded weight x sqrt(1 + eps) and its BatchNorm becomes
     mean 0, var 1, gamma 1, beta = the folded bias, which reproduces the ONNX exactly while
     the BatchNorm statistics stay frozen (train with :func:`freeze_batchnorm`).
-    A ``hm_context`` branch, ``fine`` skip or ``id8`` conv the file lacks keeps its initialisation
+    A ``hm_context`` or ``hm8`` branch, ``fine`` skip or ``id8`` conv the file lacks keeps its initialisation
     (zero output).
     Returns the head names whose shapes differ from ``model`` (left as initialised)."""
     import onnx
@@ -193,14 +212,15 @@ def load_folded_onnx(model: JDESmall, path: str) -> list[str]:
     with torch.no_grad():
         for node in (n for n in graph.node if n.op_type == "Conv"):
             wname = node.input[1]
-            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine.", "model.reduce.", "model.id8."))
+            unfolded = wname.startswith(("model.heads.", "model.hm_context.", "model.fine.", "model.reduce.", "model.id8.",
+                                        "model.hm8."))
             name = wname[len("model."):-len(".weight")] if unfolded else _module_path(node.output[0])
             w, b = inits[node.input[1]].copy(), inits[node.input[2]].copy()
             conv = modules.get(name)
             if unfolded:
                 if not name.startswith("heads.") and (conv is None or tuple(conv.weight.shape) != w.shape):
                     what = {"hm_context": "hm context", "fine": "stride-2 skip",
-                            "id8": "stride-8 id"}.get(name.split(".")[0], "stride-4")
+                            "id8": "stride-8 id", "hm8": "stride-8 hm context"}.get(name.split(".")[0], "stride-4")
                     raise ValueError(f"{path}: its {what} conv {name} {w.shape} does not fit this architecture")
                 if conv is None or tuple(conv.weight.shape) != w.shape:
                     skipped.append(name.split(".")[1])

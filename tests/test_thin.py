@@ -1,6 +1,6 @@
 """``jde-small-thin`` (the half-width stride-4 part), ``jde-small-thin-id8`` (its ``id`` head also
-reading the stride-8 neck) and their least-squares initialisation from a full-width export
-(:mod:`export.thin`)."""
+reading the stride-8 neck), ``jde-small-thin-id8-hc8`` (a stride-8 class context too) and their
+least-squares initialisation from a full-width export (:mod:`export.thin`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -133,3 +133,48 @@ def test_id8_starts_as_thin_fits_the_id_map_better_and_keeps_the_trunk_int8(tmp_
     ops = {n.name: n.op_type for n in graph.graph.node}
     float_id = [n for n in head_nodes(graph, ["id"]) if ops.get(n) != "Constant"]  # (the scales)
     assert sorted(ops[n] for n in float_id) == ["Add", "Conv", "Conv", "Resize"], float_id
+
+
+def test_hc8_starts_as_id8_adds_a_stride8_class_context_and_quantizes_only_its_last_conv_float(tmp_path) -> None:
+    """jde-small-thin-id8-hc8 with a jde-small-thin-id8 file's weights (its stride-8 class context
+    at zero) gives that file's outputs exactly, and export.thin fits it as it fits jde-small-thin-id8.
+    Once the branch's last conv is non-zero, the hm logits change by a stride-8 map upsampled by
+    nearest neighbour (constant over each 2x2 block of cells) and nothing else changes. Exported,
+    it is recognised by its weights, an id8 file loads into it, it does not load into id8, and int8
+    quantization keeps the branch's 1x1 float but quantizes its 3x3 like the other neck convs."""
+    pytest.importorskip("onnxruntime")
+    from export.arch import jde_arch_of
+    from export.onnx_export import export_onnx
+    from export.quantize import head_nodes
+
+    onnx = pytest.importorskip("onnx")
+    meta = ModelMeta(input_hw=(192, 352), classes=DEFAULT_CLASSES, stride=4, wh_format="wh", source="test")
+    full, images = _full_network(), _images(meta)
+    id8 = build("jde-small-thin-id8", len(DEFAULT_CLASSES)).eval()
+    hc8 = build("jde-small-thin-id8-hc8", len(DEFAULT_CLASSES)).eval()
+    with torch.no_grad():
+        fit_id8 = fit_thin(full, id8, images, num_cells=20000)
+        missing = hc8.load_state_dict(id8.state_dict(), strict=False).missing_keys
+        assert sorted(missing) == ["hm8.0.bias", "hm8.0.weight", "hm8.2.bias", "hm8.2.weight"]
+        before = id8(images[:2])
+        for key, value in before.items():
+            np.testing.assert_array_equal(hc8(images[:2])[key].numpy(), value.numpy())
+        assert fit_thin(full, hc8, images, num_cells=20000) == pytest.approx(fit_id8, abs=1e-6)
+        torch.nn.init.normal_(hc8.hm8[2].weight, std=0.5), torch.nn.init.constant_(hc8.hm8[2].bias, 0.25)
+        after = hc8(images[:2])
+    for key in ("wh", "reg", "id"):
+        np.testing.assert_array_equal(after[key].numpy(), before[key].numpy())
+    delta = (after["hm"] - before["hm"]).numpy()  # (2, C, H/4, W/4)
+    assert np.abs(delta).max() > 0.1
+    np.testing.assert_allclose(delta, np.repeat(np.repeat(delta[:, :, ::2, ::2], 2, 2), 2, 3), atol=1e-5)
+    out, id8_out = tmp_path / "hc8.onnx", tmp_path / "id8.onnx"
+    export_onnx(hc8, out, meta)
+    export_onnx(id8, id8_out, meta)
+    assert jde_arch_of(str(out)) == "jde-small-thin-id8-hc8" and jde_arch_of(str(id8_out)) == "jde-small-thin-id8"
+    assert load_folded_onnx(build("jde-small-thin-id8-hc8", len(DEFAULT_CLASSES)), str(id8_out)) == []
+    with pytest.raises(ValueError, match="stride-8 hm context conv hm8.0 .* does not fit"):
+        load_folded_onnx(build("jde-small-thin-id8", len(DEFAULT_CLASSES)), str(out))
+    graph = onnx.load(str(out))
+    ops = {n.name: n.op_type for n in graph.graph.node}
+    float_hm = [ops[n] for n in head_nodes(graph, ["hm"]) if ops.get(n) != "Constant"]
+    assert float_hm.count("Conv") == 3 and "Resize" in float_hm and "Relu" not in float_hm, float_hm
