@@ -129,6 +129,16 @@ def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
             yield cv2.imdecode(buf, cv2.IMREAD_COLOR), f, cfg.min_visibility, k
 
 
+def evaluated(det_xyxy, frame):
+    """One synthetic frame's (detections kept (N,) bool, objects kept (M,) bool, the kept objects'
+    boxes (M', 4) x1 y1 x2 y2 px) for detection AP: ignored regions (``hard``'s parking lots)
+    take the objects and detections >= 50 % inside them out of both counts, the tracking
+    evaluation's rule. det_xyxy (N, 4) px; frame: a ``SyntheticScene`` frame."""
+    gt = frame.boxes_xywh.astype(np.float64).reshape(-1, 4)
+    k, g = kept_outside_regions(det_xyxy, gt, frame.ignore_xywh)
+    return k, g, np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]]
+
+
 def distinct_objects(frames) -> dict[str, int]:
     """Class name -> how many different objects (sequence, id) are evaluated at least once. The
     frames of one object are strongly correlated, so an AP over few distinct objects is noisy."""
@@ -149,16 +159,11 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         out = det.run(tensor)
         net_ms.append((time.perf_counter() - t0) * 1000)
         d, _ = det.decode(out, lb, image.shape[:2])
-        # ignored regions (``hard``'s parking lots): objects and detections >= 50 % inside count
-        # neither way, the tracking evaluation's rule
-        box = d.boxes_xyxy
-        gt = f.boxes_xywh.astype(np.float64).reshape(-1, 4)
-        k, g = kept_outside_regions(box, gt, f.ignore_xywh)
-        gt_xyxy = np.c_[gt[g, :2], gt[g, :2] + gt[g, 2:]]
-        hidden = (f.visibility < min_vis)[g]
-        acc.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
-        acc_visible.add(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
-        causes.update(outcomes_at_threshold(box[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
+        k, g, gt_xyxy = evaluated(d.boxes_xyxy, f)
+        box, hidden = d.boxes_xyxy[k], (f.visibility < min_vis)[g]
+        acc.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
+        acc_visible.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
+        causes.update(outcomes_at_threshold(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
     ap_by_class, ap_visible_by_class = acc.result(), acc_visible.result()
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_by_class.items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),

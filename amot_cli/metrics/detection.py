@@ -66,6 +66,14 @@ class APAccumulator:
                 else:
                     self._tp[cls].append(0)
 
+    def counts_above(self, cls: int, min_score: float) -> tuple[int, int, int]:
+        """(true positives, false positives, non-difficult objects) of class ``cls`` counting only
+        the detections scored above ``min_score``. The matching is greedy in score order, so the
+        matches of the detections above any threshold are those they had in the full matching."""
+        scores, tp = np.asarray(self._scores[cls]), np.asarray(self._tp[cls])
+        above = tp[scores > min_score]
+        return int((above == 1).sum()), int((above == 0).sum()), self._num_gt[cls]
+
     def result(self) -> dict[int, float]:
         """Class id -> AP50 (classes without non-difficult ground truth are left out)."""
         out = {}
