@@ -92,6 +92,24 @@ def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
         load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(full_path))
 
 
+def _export_nested(tmp_path, meta: ModelMeta, small: tuple, big: tuple, refusal: str):
+    """Export ``small`` and ``big`` ((net, arch) pairs, ``big`` = ``small`` plus layers): each file is
+    recognised as its arch, the small file loads into the big net (nothing missing), and the big
+    file is refused by the small net with ``refusal``. Returns the big file's path."""
+    from export.arch import jde_arch_of
+    from export.onnx_export import export_onnx
+
+    paths = []
+    for net, arch in (small, big):
+        paths.append(tmp_path / f"{arch}.onnx")
+        export_onnx(net, paths[-1], meta)
+        assert jde_arch_of(str(paths[-1])) == arch
+    assert load_folded_onnx(build(big[1], len(DEFAULT_CLASSES)), str(paths[0])) == []
+    with pytest.raises(ValueError, match=refusal):
+        load_folded_onnx(build(small[1], len(DEFAULT_CLASSES)), str(paths[1]))
+    return paths[1]
+
+
 def test_id8_starts_as_thin_fits_the_id_map_better_and_keeps_the_trunk_int8(tmp_path) -> None:
     """jde-small-thin-id8 with a jde-small-thin file's weights (its stride-8 id conv at zero) gives
     that file's outputs exactly; fitted to the same full network, its id map (trunk + stride-8 neck,
@@ -100,8 +118,6 @@ def test_id8_starts_as_thin_fits_the_id_map_better_and_keeps_the_trunk_int8(tmp_
     it does not load into jde-small-thin, and int8 quantization keeps only the id path float (the
     two id convs, the upsampling and the sum), not the trunk the upsampling's size could pull in."""
     pytest.importorskip("onnxruntime")
-    from export.arch import jde_arch_of
-    from export.onnx_export import export_onnx
     from export.quantize import head_nodes
 
     onnx = pytest.importorskip("onnx")
@@ -122,13 +138,8 @@ def test_id8_starts_as_thin_fits_the_id_map_better_and_keeps_the_trunk_int8(tmp_
     assert float(((id8_id - ref_id) ** 2).mean()) <= float(((thin_id - ref_id) ** 2).mean()) * 1.01
     for name in ("smooth.0", "trunk", "head hm", "hm context"):
         assert fit_id8_r2[name] == pytest.approx(fit_thin_r2[name], abs=1e-6)
-    out, thin_out = tmp_path / "id8.onnx", tmp_path / "thin.onnx"
-    export_onnx(id8, out, meta)
-    export_onnx(thin, thin_out, meta)
-    assert jde_arch_of(str(out)) == "jde-small-thin-id8" and jde_arch_of(str(thin_out)) == "jde-small-thin"
-    assert load_folded_onnx(build("jde-small-thin-id8", len(DEFAULT_CLASSES)), str(thin_out)) == []
-    with pytest.raises(ValueError, match="stride-8 id conv id8 .* does not fit"):
-        load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(out))
+    out = _export_nested(tmp_path, meta, (thin, "jde-small-thin"), (id8, "jde-small-thin-id8"),
+                         "stride-8 id conv id8 .* does not fit")
     graph = onnx.load(str(out))
     ops = {n.name: n.op_type for n in graph.graph.node}
     float_id = [n for n in head_nodes(graph, ["id"]) if ops.get(n) != "Constant"]  # (the scales)
@@ -141,10 +152,9 @@ def test_hc8_starts_as_id8_adds_a_stride8_class_context_and_quantizes_only_its_l
     Once the branch's last conv is non-zero, the hm logits change by a stride-8 map upsampled by
     nearest neighbour (constant over each 2x2 block of cells) and nothing else changes. Exported,
     it is recognised by its weights, an id8 file loads into it, it does not load into id8, and int8
-    quantization keeps the branch's 1x1 float but quantizes its 3x3 like the other neck convs."""
+    quantization keeps the branch's last 1x1 float (with the hm conv and the upsampling) but
+    quantizes its first 1x1 like the other neck convs."""
     pytest.importorskip("onnxruntime")
-    from export.arch import jde_arch_of
-    from export.onnx_export import export_onnx
     from export.quantize import head_nodes
 
     onnx = pytest.importorskip("onnx")
@@ -167,13 +177,8 @@ def test_hc8_starts_as_id8_adds_a_stride8_class_context_and_quantizes_only_its_l
     delta = (after["hm"] - before["hm"]).numpy()  # (2, C, H/4, W/4)
     assert np.abs(delta).max() > 0.1
     np.testing.assert_allclose(delta, np.repeat(np.repeat(delta[:, :, ::2, ::2], 2, 2), 2, 3), atol=1e-5)
-    out, id8_out = tmp_path / "hc8.onnx", tmp_path / "id8.onnx"
-    export_onnx(hc8, out, meta)
-    export_onnx(id8, id8_out, meta)
-    assert jde_arch_of(str(out)) == "jde-small-thin-id8-hc8" and jde_arch_of(str(id8_out)) == "jde-small-thin-id8"
-    assert load_folded_onnx(build("jde-small-thin-id8-hc8", len(DEFAULT_CLASSES)), str(id8_out)) == []
-    with pytest.raises(ValueError, match="stride-8 hm context conv hm8.0 .* does not fit"):
-        load_folded_onnx(build("jde-small-thin-id8", len(DEFAULT_CLASSES)), str(out))
+    out = _export_nested(tmp_path, meta, (id8, "jde-small-thin-id8"), (hc8, "jde-small-thin-id8-hc8"),
+                         "stride-8 hm context conv hm8.0 .* does not fit")
     graph = onnx.load(str(out))
     ops = {n.name: n.op_type for n in graph.graph.node}
     float_hm = [ops[n] for n in head_nodes(graph, ["hm"]) if ops.get(n) != "Constant"]
