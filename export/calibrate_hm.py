@@ -103,9 +103,31 @@ def fit_offsets(model: Path, frames, threshold: float, threads: int) -> tuple[di
     return offsets, lines
 
 
-def main(argv: list[str] | None = None) -> int:
+def calibrate(model: Path, also: list[Path] = (), out_dir: Path | None = None, presets: tuple[str, ...] = ("uav", "hard"),
+              seed: int = 500, num_seqs: int = 6, frames: int = 40, threshold: float = 0.4, threads: int = 2) -> list[str]:
+    """Fit the offsets on ``model`` (scenes of each preset, seed ``seed + 100 * index``) and write
+    it and ``also`` with them (into ``out_dir``, or in place). Returns the report lines."""
     from benchmarks.detection_ap import load_frames
 
+    for path in (model, *also):
+        if not path.is_file():
+            raise SystemExit(f"{path}: no such file")
+        hm_bias_index(onnx.load(str(path), load_external_data=False))
+    scenes = [f for k, p in enumerate(presets) for f in load_frames(p, seed + 100 * k, num_seqs, frames)]
+    offsets, lines = fit_offsets(model, scenes, threshold, threads)
+    classes = OnnxDetector(model, threads=1).meta.classes
+    shown = ", ".join(f"{classes[c]} {d:+.2f}" for c, d in offsets.items())
+    note = (f"hm logit offsets {shown} (F1 at score > {threshold} on amot synth {'/'.join(presets)} "
+            f"calibration scenes, seed {seed}, {num_seqs} x {frames} frames each; export.calibrate_hm)")
+    for path in (model, *also):
+        dst = (out_dir / path.name) if out_dir else path
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        apply_offsets(path, dst, offsets, classes, note)
+        lines.append(f"wrote {dst}")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, required=True, help="the file the offsets are fitted on (the int8 one)")
     ap.add_argument("--also", type=Path, action="append", default=[], help="another export of the same net to offset alike")
@@ -117,23 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threshold", type=float, default=0.4, help="the tracker's high_thresh")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
-    for path in (args.model, *args.also):
-        if not path.is_file():
-            raise SystemExit(f"{path}: no such file")
-        hm_bias_index(onnx.load(str(path), load_external_data=False))
-    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
-    frames = [f for k, p in enumerate(presets) for f in load_frames(p, args.seed + 100 * k, args.num_seqs, args.frames)]
-    offsets, lines = fit_offsets(args.model, frames, args.threshold, args.threads)
-    print("\n".join(lines))
-    classes = OnnxDetector(args.model, threads=1).meta.classes
-    shown = ", ".join(f"{classes[c]} {d:+.2f}" for c, d in offsets.items())
-    note = (f"hm logit offsets {shown} (F1 at score > {args.threshold} on amot synth {'/'.join(presets)} "
-            f"calibration scenes, seed {args.seed}, {args.num_seqs} x {args.frames} frames each; export.calibrate_hm)")
-    for path in (args.model, *args.also):
-        dst = (args.out_dir / path.name) if args.out_dir else path
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        apply_offsets(path, dst, offsets, classes, note)
-        print(f"wrote {dst}")
+    presets = tuple(p.strip() for p in args.presets.split(",") if p.strip())
+    print("\n".join(calibrate(args.model, args.also, args.out_dir, presets, args.seed, args.num_seqs, args.frames,
+                               args.threshold, args.threads)))
     return 0
 
 

@@ -3,7 +3,9 @@
     python -m export.make_default --checkpoint runs/synth-s/best.pt --out-dir models
 
 Calibration frames come from ``amot synth`` scenes with seeds disjoint from the validation
-benchmark's (``--calib-seed``, default 7; the benchmark uses 1000+).
+benchmark's (``--calib-seed``, default 7; the benchmark uses 1000+). ``--calibrate-hm`` then fits
+per-class ``hm`` logit offsets on the int8 file and writes them into both
+(``export.calibrate_hm`` with its defaults: seeds 500 / 600, also disjoint).
 """
 from __future__ import annotations
 
@@ -31,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="default letterbox size WIDTHxHEIGHT (default: the checkpoint's training input)")
     ap.add_argument("--calib-seed", type=int, default=7)
     ap.add_argument("--calib-frames", type=int, default=48)
+    ap.add_argument("--calibrate-hm", action="store_true",
+                    help="then fit per-class hm logit offsets for the tracker's 0.4 (export.calibrate_hm)")
     args = ap.parse_args(argv)
 
     ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
@@ -57,6 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     q = quantize_int8(fp32, args.out_dir / f"{NAME}-int8.onnx", frames)
     print(f"int8: {q.path} ({q.int8_bytes / 1e6:.2f} MB, fp32 {q.fp32_bytes / 1e6:.2f} MB), "
           f"{q.calib_frames} calibration frames, float nodes: {', '.join(q.excluded_nodes) or 'none'}")
+    if args.calibrate_hm:
+        from export.calibrate_hm import calibrate
+
+        print("\n".join(calibrate(q.path, [fp32])))
     return 0
 
 

@@ -77,3 +77,32 @@ def test_fit_offsets_on_a_few_frames_and_a_model_without_hm_bias(tmp_path) -> No
     empty = onnx.helper.make_model(onnx.helper.make_graph([], "g", [], []))
     with pytest.raises(SystemExit, match="not a JDE contract model"):
         hm_bias_index(empty)
+
+
+def test_calibrate_writes_the_same_offsets_into_every_export_of_the_net(tmp_path) -> None:
+    """``calibrate`` (what ``export.make_default --calibrate-hm`` runs) fits once, on the first file,
+    and writes the fp32 twin with the identical bias change and note; a missing file is one error."""
+    pytest.importorskip("onnxruntime")
+    from numpy.testing import assert_allclose
+    from onnx import numpy_helper
+
+    from export.calibrate_hm import HM_BIAS, calibrate
+
+    fp32 = MODEL.with_name("amot-synth-s.onnx")
+    lines = calibrate(MODEL, [fp32], tmp_path, presets=("uav",), num_seqs=1, frames=3, threads=1)
+    assert lines[-2:] == [f"wrote {tmp_path / MODEL.name}", f"wrote {tmp_path / fp32.name}"]
+
+    def bias_and_source(path: Path):
+        m = onnx.load(str(path))
+        bias = next(numpy_helper.to_array(i) for i in m.graph.initializer if i.name == HM_BIAS)
+        return bias.astype(np.float64), {p.key: p.value for p in m.metadata_props}["amot.source"]
+
+    changes, notes = [], []
+    for path in (MODEL, fp32):
+        (b0, _), (b1, src) = bias_and_source(path), bias_and_source(tmp_path / path.name)
+        changes.append(b1 - b0)
+        notes.append(src.rsplit("; hm logit offsets", 1)[1])
+    assert_allclose(changes[0], changes[1], atol=1e-6)
+    assert notes[0] == notes[1] and "seed 500, 1 x 3 frames each" in notes[0]
+    with pytest.raises(SystemExit, match="no such file"):
+        calibrate(tmp_path / "missing.onnx")
