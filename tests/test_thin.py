@@ -92,6 +92,18 @@ def test_thin_fit_follows_the_full_model_and_round_trips(tmp_path) -> None:
         load_folded_onnx(build("jde-small-thin", len(DEFAULT_CLASSES)), str(full_path))
 
 
+def _starts_as(small, big, images, new_keys: list[str]) -> dict:
+    """Load ``small``'s weights into ``big`` (``small`` plus zero-initialised layers): exactly
+    ``new_keys`` are missing and ``big`` gives ``small``'s outputs on ``images`` (N, 3, H, W)
+    bit for bit. Returns ``small``'s outputs."""
+    missing = big.load_state_dict(small.state_dict(), strict=False).missing_keys
+    assert sorted(missing) == new_keys
+    out = small(images)
+    for key, value in out.items():
+        np.testing.assert_array_equal(big(images)[key].numpy(), value.numpy())
+    return out
+
+
 def _export_nested(tmp_path, meta: ModelMeta, small: tuple, big: tuple, refusal: str):
     """Export ``small`` and ``big`` ((net, arch) pairs, ``big`` = ``small`` plus layers): each file is
     recognised as its arch, the small file loads into the big net (nothing missing), and the big
@@ -127,10 +139,7 @@ def test_id8_starts_as_thin_fits_the_id_map_better_and_keeps_the_trunk_int8(tmp_
     id8 = build("jde-small-thin-id8", len(DEFAULT_CLASSES)).eval()
     with torch.no_grad():
         fit_thin_r2 = fit_thin(full, thin, images, num_cells=20000)
-        missing = id8.load_state_dict(thin.state_dict(), strict=False).missing_keys
-        assert sorted(missing) == ["id8.bias", "id8.weight"]
-        for key, value in thin(images[:2]).items():
-            np.testing.assert_array_equal(id8(images[:2])[key].numpy(), value.numpy())
+        _starts_as(thin, id8, images[:2], ["id8.bias", "id8.weight"])
         fit_id8_r2 = fit_thin(full, id8, images, num_cells=20000)
         ref_id, thin_id, id8_id = full(images)["id"], thin(images)["id"], id8(images)["id"]
     assert fit_id8_r2["head id + stride-8 id"] >= fit_thin_r2["head id"] - 1e-4
@@ -164,11 +173,7 @@ def test_hc8_starts_as_id8_adds_a_stride8_class_context_and_quantizes_only_its_l
     hc8 = build("jde-small-thin-id8-hc8", len(DEFAULT_CLASSES)).eval()
     with torch.no_grad():
         fit_id8 = fit_thin(full, id8, images, num_cells=20000)
-        missing = hc8.load_state_dict(id8.state_dict(), strict=False).missing_keys
-        assert sorted(missing) == ["hm8.0.bias", "hm8.0.weight", "hm8.2.bias", "hm8.2.weight"]
-        before = id8(images[:2])
-        for key, value in before.items():
-            np.testing.assert_array_equal(hc8(images[:2])[key].numpy(), value.numpy())
+        before = _starts_as(id8, hc8, images[:2], ["hm8.0.bias", "hm8.0.weight", "hm8.2.bias", "hm8.2.weight"])
         assert fit_thin(full, hc8, images, num_cells=20000) == pytest.approx(fit_id8, abs=1e-6)
         torch.nn.init.normal_(hc8.hm8[2].weight, std=0.5), torch.nn.init.constant_(hc8.hm8[2].bias, 0.25)
         after = hc8(images[:2])
