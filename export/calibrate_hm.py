@@ -29,10 +29,10 @@ import numpy as np
 import onnx
 from onnx import numpy_helper
 
-from amot_cli.detect.model_meta import VISDRONE_NAME
+from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.detect.onnx_model import OnnxDetector
 from amot_cli.metrics.detection import APAccumulator
-from export.onnx_export import save_atomic
+from export.onnx_export import save_atomic, set_metadata
 
 HM_BIAS = "model.heads.hm.bias"
 GRID = np.round(np.arange(-1.5, 1.5001, 0.05), 2)
@@ -71,11 +71,8 @@ def apply_offsets(src: Path, dst: Path, offsets: dict[int, float], classes: tupl
     for c, delta in offsets.items():
         bias[c] += np.float32(delta)
     model.graph.initializer[i].CopyFrom(numpy_helper.from_array(bias, HM_BIAS))
-    props = {p.key: p.value for p in model.metadata_props}
-    props["amot.source"] = f"{props['amot.source']}; {note}" if props.get("amot.source") else note
-    del model.metadata_props[:]
-    for k, v in props.items():
-        model.metadata_props.add(key=k, value=v)
+    old = next((p.value for p in model.metadata_props if p.key == "amot.source"), "")
+    set_metadata(model, {"amot.source": f"{old}; {note}" if old else note})
     save_atomic(model, dst)
 
 
@@ -92,9 +89,8 @@ def fit_offsets(model: Path, frames, threshold: float, threads: int) -> tuple[di
         k, g, gt_xyxy = evaluated(d.boxes_xyxy, f)
         acc.add(d.boxes_xyxy[k], d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < min_vis)[g])
     offsets, lines = {}, []
-    for index, name in enumerate(det.meta.classes):
-        cls = next((c for c, n in VISDRONE_NAME.items() if n == name), None)
-        if cls is None or acc.counts_above(cls, 0.0)[2] == 0:
+    for index, (name, cls) in enumerate(zip(det.meta.classes, det.meta.category_ids)):  # cls: the decoder's ids
+        if acc.counts_above(cls, 0.0)[2] == 0:
             lines.append(f"{name}: no objects in the calibration scenes, offset 0")
             continue
         delta, f1, f1_0 = best_offset(acc, cls, threshold)
@@ -113,9 +109,10 @@ def calibrate(model: Path, also: list[Path] = (), out_dir: Path | None = None, p
         if not path.is_file():
             raise SystemExit(f"{path}: no such file")
         hm_bias_index(onnx.load(str(path), load_external_data=False))
+    props = {p.key: p.value for p in onnx.load(str(model), load_external_data=False).metadata_props}
+    classes = ModelMeta.from_props(props, str(model)).classes
     scenes = [f for k, p in enumerate(presets) for f in load_frames(p, seed + 100 * k, num_seqs, frames)]
     offsets, lines = fit_offsets(model, scenes, threshold, threads)
-    classes = OnnxDetector(model, threads=1).meta.classes
     shown = ", ".join(f"{classes[c]} {d:+.2f}" for c, d in offsets.items())
     note = (f"hm logit offsets {shown} (F1 at score > {threshold} on amot synth {'/'.join(presets)} "
             f"calibration scenes, seed {seed}, {num_seqs} x {frames} frames each; export.calibrate_hm)")

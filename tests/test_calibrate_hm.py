@@ -59,7 +59,8 @@ def test_offsets_shift_each_class_logit_by_its_delta_and_are_recorded(tmp_path) 
     hm0 = ort.InferenceSession(str(MODEL)).run(["hm"], {"images": tensor})[0].astype(np.float64)
     hm1 = ort.InferenceSession(str(out)).run(["hm"], {"images": tensor})[0].astype(np.float64)
     ok = (hm0 > 1e-3) & (hm0 < 1 - 1e-3) & (hm1 > 1e-3) & (hm1 < 1 - 1e-3)
-    shift = np.where(ok, np.log(hm1 / (1 - hm1)) - np.log(hm0 / (1 - hm0)), np.nan)
+    with np.errstate(divide="ignore"):  # saturated cells, masked by ok
+        shift = np.where(ok, np.log(hm1 / (1 - hm1)) - np.log(hm0 / (1 - hm0)), np.nan)
     for c in range(hm0.shape[1]):
         assert np.nanmax(np.abs(shift[0, c] - offsets.get(c, 0.0))) < 1e-3
     source = {p.key: p.value for p in onnx.load(str(out), load_external_data=False).metadata_props}["amot.source"]
