@@ -62,9 +62,34 @@ class Split:
     frames: int
 
 
-def default_splits(frames: int = 80, num_seqs: int = 10) -> list[Split]:
-    """The fixed benchmark split: ``uav`` seed 2000 and ``hard`` seed 3000."""
-    return [Split("uav", "uav", 2000, num_seqs, frames), Split("hard", "hard", 3000, num_seqs, frames)]
+FIXED_SEEDS = {"uav": 2000, "hard": 3000}   # the project's fixed split
+
+
+def default_splits(frames: int = 80, num_seqs: int = 10,
+                   seeds: dict[str, int] | None = None) -> list[Split]:
+    """The benchmark splits: ``uav`` seed 2000 and ``hard`` seed 3000 (the fixed split), or
+    the seeds given per split name (``--split-seeds``; held-out checks on new scenes)."""
+    chosen = {**FIXED_SEEDS, **(seeds or {})}
+    return [Split(name, name, chosen[name], num_seqs, frames) for name in FIXED_SEEDS]
+
+
+def parse_split_seeds(text: str) -> dict[str, int]:
+    """``"uav=2100,hard=3100"`` -> ``{"uav": 2100, "hard": 3100}``; a bad value is a one-line
+    argparse error."""
+    seeds: dict[str, int] = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, _, value = part.partition("=")
+        if name not in FIXED_SEEDS or not value.strip().isdigit():
+            raise argparse.ArgumentTypeError(
+                f"{part!r}: expected NAME=SEED with NAME in {', '.join(FIXED_SEEDS)}")
+        seeds[name] = int(value)
+    return seeds
+
+
+def args_splits(args: argparse.Namespace) -> list[Split]:
+    """The splits chosen by the common arguments (``--splits``, ``--split-seeds``)."""
+    return [sp for sp in default_splits(args.frames, args.num_seqs, getattr(args, "split_seeds", None))
+            if sp.name in args.splits]
 
 
 @dataclass
@@ -81,7 +106,8 @@ class BenchSeq:
 
 def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
     """Write the split under ``data_dir/<name>-n<num_seqs>-f<frames>`` unless it is there."""
-    root = data_dir / f"{split.name}-n{split.num_seqs}-f{split.frames}"
+    seed_tag = "" if split.seed == FIXED_SEEDS.get(split.name) else f"-s{split.seed}"
+    root = data_dir / f"{split.name}{seed_tag}-n{split.num_seqs}-f{split.frames}"
     marker = root / "split.json"
     want = {"preset": split.preset, "seed": split.seed, "num_seqs": split.num_seqs,
             "frames": split.frames, "size": [1280, 720], "fps": 30.0, "render": RENDER_VERSION}
@@ -100,9 +126,8 @@ def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
 def load_splits(args: argparse.Namespace) -> list[BenchSeq]:
     """All sequences of the splits chosen by the common arguments."""
     seqs: list[BenchSeq] = []
-    for split in default_splits(args.frames, args.num_seqs):
-        if split.name in args.splits:
-            seqs.extend(ensure_split(Path(args.data_dir), split))
+    for split in args_splits(args):
+        seqs.extend(ensure_split(Path(args.data_dir), split))
     return seqs
 
 
@@ -284,6 +309,9 @@ def add_common_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--frames", type=int, default=80, help="frames per sequence")
     ap.add_argument("--num-seqs", type=int, default=10, help="sequences per split")
     ap.add_argument("--splits", nargs="+", default=["uav", "hard"], choices=["uav", "hard"])
+    ap.add_argument("--split-seeds", type=parse_split_seeds, default={}, metavar="uav=S,hard=S",
+                    help="other seeds than the fixed split's (uav=2000, hard=3000): the same "
+                         "benchmarks on new scenes; their data get their own folders")
     ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     ap.add_argument("--out", default=str(RESULTS_DIR), help="results folder")
     add_blas_arg(ap)
@@ -322,7 +350,7 @@ def finish_benchmark(name: str, title: str, args: argparse.Namespace, seqs: Sequ
     t0 = time.perf_counter()
     results = {s.name: evaluate_run(seqs, s, runs[s.name]) for s in specs}
     results.update(more_results or {})
-    splits = [sp.__dict__ for sp in default_splits(args.frames, args.num_seqs) if sp.name in args.splits]
+    splits = [sp.__dict__ for sp in args_splits(args)]
     payload: dict[str, Any] = {
         "benchmark": name, "command": command_line(), "machine": machine_info(),
         "model": model_info(detector), "splits": splits, "sequences": [s.name for s in seqs],

@@ -98,9 +98,7 @@ class OracleSeq:
 
 def oracle_sequences(args: argparse.Namespace) -> list[OracleSeq]:
     out = []
-    for split in common.default_splits(args.frames, args.num_seqs):
-        if split.name not in args.splits:
-            continue
+    for split in common.args_splits(args):
         cfg = get_preset(split.preset)
         for k in range(split.num_seqs):
             seed = sequence_seed(split.seed, k)

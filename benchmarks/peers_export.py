@@ -33,6 +33,8 @@ class NpzSink:
     def __init__(self, out_dir: str | Path) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        for stale in self.out_dir.glob("*.npz"):   # peers_run.py tracks every file here:
+            stale.unlink()                         # only this run's sequences may be there
         self._chunks: list[tuple[np.ndarray, ...]] = []
         self._hw: tuple[int, int] = (0, 0)
 
