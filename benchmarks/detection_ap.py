@@ -19,6 +19,13 @@ or no box.
 The first table's "visible" rows repeat the AP50 with every object less than 75 % visible
 counted as difficult too (``VISIBLE``), which separates what occluders and the image border
 cost from what the look of an unhidden object costs.
+
+A third table gives the recall by object size: each object's size is sqrt(w * h) of its box
+in **network-input pixels** (after the letterbox; one stride-4 cell is 4 of them), binned by
+``SIZE_EDGES_PX``; per class and bin, the recall above 0.4 and above 0.05 (the decoder's
+``min_score`` here: what any threshold could reach, the AP's ceiling), with the objects of the
+other bins counted as difficult. It shows how small an object the model can still find at a
+given ``--input-size``.
 """
 from __future__ import annotations
 
@@ -52,6 +59,36 @@ VISIBLE = 0.75   # the "visible" AP rows: objects at least this visible (the oth
 FP_CAUSES = ("other class", "duplicate", "partial box", "background")
 MISS_CAUSES = ("score below", "other class", "misplaced box", "no box")   # the first that applies
 CLASS_DOUBT = "score below, another class higher"   # of the "score below" misses, see outcomes_at_threshold
+LOW = 0.05        # the decoder's min_score in this benchmark
+SIZE_EDGES_PX = (4.0, 6.0, 7.0, 8.0, 10.0, 12.0, 16.0, 24.0, 32.0, 48.0)   # sqrt(w h) bins in network-input px
+
+
+def size_bins(gt_xyxy, ratio: float) -> np.ndarray:
+    """(M,) bin index 0..len(SIZE_EDGES_PX) of each object's sqrt(w h) in network-input pixels.
+    gt_xyxy (M, 4) original-image px; ratio: the letterbox's input px per image px."""
+    wh = np.asarray(gt_xyxy, np.float64).reshape(-1, 4)
+    side_px = np.sqrt(np.clip(wh[:, 2] - wh[:, 0], 0, None) * np.clip(wh[:, 3] - wh[:, 1], 0, None)) * ratio
+    return np.searchsorted(SIZE_EDGES_PX, side_px, side="right")
+
+
+def size_bin_counts(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult, gt_bins) -> Counter:
+    """One frame's per-size-bin matches: counts keyed (class id, bin, "high" | "low", "tp" | "gt"),
+    ``outcomes_at_threshold`` above ``HIGH`` and above ``LOW`` with the objects of the other
+    bins counted as difficult (so a detection on them is neither a match nor a miss).
+    Arrays as ``outcomes_at_threshold``'s; gt_bins (M,) int from ``size_bins``."""
+    out: Counter = Counter()
+    gt_difficult, gt_bins = np.asarray(gt_difficult, bool), np.asarray(gt_bins)
+    for b in np.unique(gt_bins[~gt_difficult]):
+        for name, min_score in (("high", HIGH), ("low", LOW)):
+            got = outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes,
+                                        gt_difficult | (gt_bins != b), min_score=min_score)
+            out.update({(c, int(b), name, what): n for (c, what), n in got.items() if what in ("tp", "gt")})
+    return out
+
+
+def size_bin_labels() -> list[str]:
+    e = [f"{v:g}" for v in SIZE_EDGES_PX]
+    return [f"< {e[0]}"] + [f"{a}-{b}" for a, b in zip(e, e[1:])] + [f">= {e[-1]}"]
 
 
 def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
@@ -151,7 +188,7 @@ def distinct_objects(frames) -> dict[str, int]:
 
 def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=0.05)
-    acc, acc_visible, causes = APAccumulator(), APAccumulator(), Counter()
+    acc, acc_visible, causes, by_size = APAccumulator(), APAccumulator(), Counter(), Counter()
     net_ms = []
     for image, f, min_vis, _ in frames:
         tensor, lb = det.preprocess(image)
@@ -164,6 +201,8 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         acc.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc_visible.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
         causes.update(outcomes_at_threshold(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
+        by_size.update(size_bin_counts(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden,
+                                       size_bins(gt_xyxy, lb.ratio)))
     ap_by_class, ap_visible_by_class = acc.result(), acc_visible.result()
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_by_class.items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
@@ -179,7 +218,13 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
             "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_visible_by_class.items())},
             "ap50_visible_vehicles_mean": round(float(np.mean(veh_visible)), 4) if veh_visible else None,
             "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms),
-            "at_high_thresh": at_high}
+            "at_high_thresh": at_high,
+            "recall_by_size": {VISDRONE_NAME[c]: {label: {
+                "objects": by_size[(c, b, "high", "gt")],
+                "recall_above_high": round(by_size[(c, b, "high", "tp")] / max(by_size[(c, b, "high", "gt")], 1), 4),
+                "recall_above_low": round(by_size[(c, b, "low", "tp")] / max(by_size[(c, b, "low", "gt")], 1), 4)}
+                for b, label in enumerate(size_bin_labels()) if by_size[(c, b, "high", "gt")]}
+                for c in sorted({c for c, *_ in by_size})}}
 
 
 def main() -> int:
@@ -236,6 +281,15 @@ def main() -> int:
                          + " | ".join(str(v[k]) for k in FP_CAUSES) + f" | {v['other class, also own']} | "
                          + " | ".join(str(v["missed"][k]) for k in MISS_CAUSES)
                          + f" | {v[CLASS_DOUBT]} |")
+    bins = size_bin_labels()
+    lines += ["", f"Recall by object size: sqrt(w h) in network-input px (one cell = 4 px); per bin, "
+              f"objects / recall above {HIGH} / recall above {LOW} (the AP's ceiling)", "",
+              "| model | class | " + " | ".join(f"{b} px" for b in bins) + " |", "|---" * (len(bins) + 2) + "|"]
+    for r in rows:
+        for name, per_bin in r["recall_by_size"].items():
+            cells = [f"{v['objects']} / {v['recall_above_high']:.3f} / {v['recall_above_low']:.3f}"
+                     if (v := per_bin.get(b)) else "" for b in bins]
+            lines.append(f"| {label[r['model']]} | {name} | " + " | ".join(cells) + " |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

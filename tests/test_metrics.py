@@ -253,6 +253,30 @@ def test_outcomes_at_threshold_hand_checked() -> None:
     assert dict(out) == {(car, "gt"): 1, (car, "miss: score below"): 1}
 
 
+def test_recall_by_size_bins_hand_checked() -> None:
+    from benchmarks.detection_ap import SIZE_EDGES_PX, size_bin_counts, size_bin_labels, size_bins
+
+    assert SIZE_EDGES_PX[:4] == (4.0, 6.0, 7.0, 8.0)
+    labels = size_bin_labels()
+    assert labels[0] == "< 4" and labels[1] == "4-6" and labels[-1] == ">= 48" and len(labels) == len(SIZE_EDGES_PX) + 1
+    # sqrt(w h) in input px = image px x ratio 0.5: 8 x 8 -> 4 (bin "4-6": an edge goes up),
+    # 6 x 24 -> 6 ("6-7"), 2 x 8 -> 2 ("< 4"), 200 x 50 -> 50 (">= 48")
+    gt = np.array([[0, 0, 8, 8], [100, 0, 106, 24], [200, 0, 202, 8], [300, 0, 500, 50]], float)
+    bins = size_bins(gt, 0.5)
+    assert bins.tolist() == [1, 2, 0, len(SIZE_EDGES_PX)]
+    ped, car = 1, 4
+    # objects 0 and 1 pedestrians, 2 a pedestrian too hidden (difficult), 3 a car
+    dets = np.array([[0, 0, 8, 8], [100, 0, 106, 24], [200, 0, 202, 8], [300, 0, 500, 50]], float)
+    out = size_bin_counts(dets, [0.9, 0.2, 0.9, 0.03], [ped, ped, ped, car], gt, [ped, ped, ped, car],
+                          [False, False, True, False], bins)
+    # object 0 found above both thresholds; object 1 only above 0.05; the car's box (0.03) is
+    # below both; the difficult object's bin is not counted
+    assert dict(out) == {(ped, 1, "high", "gt"): 1, (ped, 1, "high", "tp"): 1,
+                         (ped, 1, "low", "gt"): 1, (ped, 1, "low", "tp"): 1,
+                         (ped, 2, "high", "gt"): 1, (ped, 2, "low", "gt"): 1, (ped, 2, "low", "tp"): 1,
+                         (car, len(SIZE_EDGES_PX), "high", "gt"): 1, (car, len(SIZE_EDGES_PX), "low", "gt"): 1}
+
+
 def test_inside_regions_is_the_tracking_evaluations_ignore_rule() -> None:
     from amot_cli.metrics.preprocess import boxes_inside_regions as inside_regions
 
