@@ -187,7 +187,7 @@ def distinct_objects(frames) -> dict[str, int]:
 
 
 def evaluate(model: str, frames, threads: int, input_hw) -> dict:
-    det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=0.05)
+    det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=LOW)
     acc, acc_visible, causes, by_size = APAccumulator(), APAccumulator(), Counter(), Counter()
     net_ms = []
     for image, f, min_vis, _ in frames:
