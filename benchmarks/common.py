@@ -105,7 +105,8 @@ class BenchSeq:
 
 
 def ensure_split(data_dir: Path, split: Split) -> list[BenchSeq]:
-    """Write the split under ``data_dir/<name>-n<num_seqs>-f<frames>`` unless it is there."""
+    """Write the split under ``data_dir/<name>-n<num_seqs>-f<frames>`` (``<name>-s<seed>-...`` for
+    a seed other than the fixed split's) unless it is there."""
     seed_tag = "" if split.seed == FIXED_SEEDS.get(split.name) else f"-s{split.seed}"
     root = data_dir / f"{split.name}{seed_tag}-n{split.num_seqs}-f{split.frames}"
     marker = root / "split.json"

@@ -3,7 +3,8 @@
     python benchmarks/fp_sources.py [--frames 80] [--num-seqs 10] [--splits uav hard]
 
 Data: the scenes of the fixed benchmark split (``amot synth`` presets ``uav`` seed 2000 and
-``hard`` seed 3000, the sequence seeds ``benchmarks/common.py`` writes), ground truth only
+``hard`` seed 3000, or those of ``--split-seeds``; the sequence seeds ``benchmarks/common.py``
+writes), ground truth only
 (no rendering, no network). An oracle detector (``tests/tracking_scenes.py``) makes each
 frame's detections and stride-4 ReID map (synthetic, so the embedding is good by
 construction):
