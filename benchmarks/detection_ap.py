@@ -23,8 +23,8 @@ cost from what the look of an unhidden object costs.
 A third table gives the recall by object size: each object's size is sqrt(w * h) of its box
 in **network-input pixels** (after the letterbox; one stride-4 cell is 4 of them), binned by
 ``SIZE_EDGES_PX``; per class and bin, the recall above 0.4 and above 0.05 (the decoder's
-``min_score`` here: what any threshold could reach, the AP's ceiling), with the objects of the
-other bins counted as difficult. It shows how small an object the model can still find at a
+``min_score`` here: what any threshold could reach, the AP's ceiling), from the same one-to-one
+matching as the recall table, binned by the object's size. It shows how small an object the model can still find at a
 given ``--input-size``.
 """
 from __future__ import annotations
@@ -72,18 +72,20 @@ def size_bins(gt_xyxy, ratio: float) -> np.ndarray:
 
 
 def size_bin_counts(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult, gt_bins) -> Counter:
-    """One frame's per-size-bin matches: counts keyed (class id, bin, "high" | "low", "tp" | "gt"),
-    ``outcomes_at_threshold`` above ``HIGH`` and above ``LOW`` with the objects of the other
-    bins counted as difficult (so a detection on them is neither a match nor a miss).
+    """One frame's per-size-bin matches: counts keyed (class id, bin, "high" | "low", "tp" | "gt")
+    of the non-difficult objects and of those matched by ``match_at_threshold`` above ``HIGH``
+    and above ``LOW`` (one matching per threshold, the recall table's; then binned).
     Arrays as ``outcomes_at_threshold``'s; gt_bins (M,) int from ``size_bins``."""
     out: Counter = Counter()
-    gt_difficult, gt_bins = np.asarray(gt_difficult, bool), np.asarray(gt_bins)
-    for b in np.unique(gt_bins[~gt_difficult]):
-        for name, min_score in (("high", HIGH), ("low", LOW)):
-            got = outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes,
-                                        gt_difficult | (gt_bins != b), min_score=min_score)
-            out.update({(c, int(b), name, what): n for (c, what), n in got.items() if what in ("tp", "gt")})
-    return out
+    counted = ~np.asarray(gt_difficult, bool)
+    keys = list(zip(np.asarray(gt_classes, int)[counted].tolist(), np.asarray(gt_bins, int)[counted].tolist()))
+    for name, min_score in (("high", HIGH), ("low", LOW)):
+        _, found = match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+                                      min_score=min_score)
+        for (c, b), hit in zip(keys, found[counted].tolist()):
+            out[(c, b, name, "gt")] += 1
+            out[(c, b, name, "tp")] += hit
+    return +out   # drop the zero counts
 
 
 def size_bin_labels() -> list[str]:
@@ -93,6 +95,12 @@ def size_bin_labels() -> list[str]:
 
 def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
                           min_score: float = HIGH) -> Counter:
+    """The counts of ``match_at_threshold`` (see there)."""
+    return match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult, min_score)[0]
+
+
+def match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+                       min_score: float = HIGH) -> tuple[Counter, np.ndarray]:
     """One frame's detections above ``min_score`` against its ground truth, VOC matching per
     class (score order, IoU >= 0.5, each object once; difficult objects neither count nor
     are missed). Returns counts keyed (class id, outcome): "tp", "gt" (non-difficult
@@ -104,6 +112,7 @@ def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
     "score below, another class higher" for the "score below" misses on which a box of
     another class (IoU >= 0.5, any score) outscored the best box of its own: the class in doubt
     rather than the object.
+    Also returns found (M,) bool: the objects matched (difficult ones included).
     det_xyxy (N, 4), det_scores (N,), det_classes (N,), gt_xyxy (M, 4) px, gt_classes (M,),
     gt_difficult (M,) bool."""
     out: Counter = Counter()
@@ -153,7 +162,7 @@ def outcomes_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes
         if cause == "score below" and (det_scores[~same & (col >= 0.5)].max(initial=-1.0)
                                        > det_scores[same & (col >= 0.5)].max()):
             out[(c, CLASS_DOUBT)] += 1
-    return out
+    return out, found
 
 
 def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
