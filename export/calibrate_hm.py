@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import onnx
@@ -99,7 +100,7 @@ def fit_offsets(model: Path, frames, threshold: float, threads: int) -> tuple[di
     return offsets, lines
 
 
-def calibrate(model: Path, also: list[Path] = (), out_dir: Path | None = None, presets: tuple[str, ...] = ("uav", "hard"),
+def calibrate(model: Path, also: Sequence[Path] = (), out_dir: Path | None = None, presets: tuple[str, ...] = ("uav", "hard"),
               seed: int = 500, num_seqs: int = 6, frames: int = 40, threshold: float = 0.4, threads: int = 2) -> list[str]:
     """Fit the offsets on ``model`` (scenes of each preset, seed ``seed + 100 * index``) and write
     it and ``also`` with them (into ``out_dir``, or in place). Returns the report lines."""
