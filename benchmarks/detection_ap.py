@@ -16,6 +16,10 @@ with IoU >= 0.5 that scored at most 0.4, a box of another class above 0.4 with I
 of its class above 0.4 with IoU >= 0.1 that was not matched to it (too loose, or a neighbour's),
 or no box.
 
+The first table's "AP75" rows repeat it at IoU 0.75, and its "mean IoU" rows give the mean
+IoU of the AP50 true positives scored above 0.4: how tight the boxes are, which AP50 does not see
+and HOTA's DetA does.
+
 The first table's "visible" rows repeat the AP50 with every object less than 75 % visible
 counted as difficult too (``VISIBLE``), which separates what occluders and the image border
 cost from what the look of an unhidden object costs.
@@ -198,6 +202,7 @@ def distinct_objects(frames) -> dict[str, int]:
 def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=LOW)
     acc, acc_visible, causes, by_size = APAccumulator(), APAccumulator(), Counter(), Counter()
+    acc75 = APAccumulator(iou_threshold=0.75)
     net_ms = []
     for image, f, min_vis, _ in frames:
         tensor, lb = det.preprocess(image)
@@ -208,6 +213,7 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         k, g, gt_xyxy = evaluated(d.boxes_xyxy, f)
         box, hidden = d.boxes_xyxy[k], (f.visibility < min_vis)[g]
         acc.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
+        acc75.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc_visible.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
         causes.update(outcomes_at_threshold(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
         by_size.update(size_bin_counts(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden,
@@ -226,6 +232,9 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
             "ap50_vehicles_mean": round(float(np.mean(veh)), 4) if veh else None,
             "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_visible_by_class.items())},
             "ap50_visible_vehicles_mean": round(float(np.mean(veh_visible)), 4) if veh_visible else None,
+            "ap75": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc75.result().items())},
+            "mean_iou_tp_above_high": {VISDRONE_NAME[c]: round(v, 4) for c in sorted(ap_by_class)
+                                       if (v := acc.mean_iou_above(c, HIGH)) is not None},
             "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms),
             "at_high_thresh": at_high,
             "recall_by_size": {VISDRONE_NAME[c]: {label: {
@@ -271,6 +280,10 @@ def main() -> int:
         lines.append(f"| {label[r['model']]}, objects >= {VISIBLE:.0%} visible | | "
                      + " | ".join(f"{r['ap50_visible'].get(c, float('nan')):.3f}" for c in classes)
                      + f" | {r['ap50_visible_vehicles_mean']:.3f} | |")
+    for key, what in (("ap75", "AP75"), ("mean_iou_tp_above_high", f"mean IoU of the AP50 hits above {HIGH}")):
+        for r in rows:
+            lines.append(f"| {label[r['model']]}, {what} | | "
+                         + " | ".join(f"{r[key].get(c, float('nan')):.3f}" for c in classes) + " | | |")
     lines.append("| distinct objects | | " + " | ".join(str(result["distinct_objects"].get(c, 0)) for c in classes)
                  + " | | |")
     lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, "

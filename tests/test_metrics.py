@@ -253,6 +253,30 @@ def test_outcomes_at_threshold_hand_checked() -> None:
     assert dict(out) == {(car, "gt"): 1, (car, "miss: score below"): 1}
 
 
+def test_ap75_and_the_mean_iou_of_the_hits_hand_checked() -> None:
+    from amot_cli.metrics.detection import APAccumulator
+
+    car = 4
+    gt = np.array([[0, 0, 40, 20], [100, 0, 140, 20]], float)
+    dets = np.array([
+        [0, 0, 40, 20],        # 0.9: car A, IoU 1.0
+        [100, 0, 128, 20],     # 0.8: car B, IoU 28/40 = 0.7: a hit at 0.5, not at 0.75
+        [300, 0, 340, 20],     # 0.6: background
+        [0, 0, 36, 20],        # 0.3: IoU 0.9 with car A, already taken: a false positive
+    ], float)
+    scores, cls = np.array([0.9, 0.8, 0.6, 0.3]), np.array([car] * 4)
+    ap50, ap75 = APAccumulator(), APAccumulator(iou_threshold=0.75)
+    for acc in (ap50, ap75):
+        acc.add(dets, scores, cls, gt, np.array([car, car]), np.zeros(2, bool))
+    # AP50: hits at ranks 1 and 2 -> recall 1 at precision 1; AP75: one hit at rank 1 -> 0.5
+    assert ap50.result() == {car: pytest.approx(1.0)}
+    assert ap75.result() == {car: pytest.approx(0.5)}
+    assert ap50.mean_iou_above(car, 0.4) == pytest.approx((1.0 + 0.7) / 2)
+    assert ap50.mean_iou_above(car, 0.85) == pytest.approx(1.0)
+    assert ap50.mean_iou_above(car, 0.95) is None
+    assert ap75.mean_iou_above(car, 0.0) == pytest.approx(1.0)
+
+
 def test_recall_by_size_bins_hand_checked() -> None:
     from benchmarks.detection_ap import SIZE_EDGES_PX, size_bin_counts, size_bin_labels, size_bins
 

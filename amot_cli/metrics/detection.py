@@ -1,5 +1,9 @@
 """Detection average precision at IoU 0.5 (AP50), per class, VOC all-point interpolation.
 
+``APAccumulator(iou_threshold=0.75)`` gives AP75, and :meth:`APAccumulator.mean_iou_above` the
+mean IoU of the true positives above a score: how tight the boxes are, which AP50 does not see
+(HOTA's DetA and LocA do).
+
 Used to validate detection models on synthetic ground truth. Ground-truth rows whose flag
 (conf column) is 0 are "difficult": a detection matched to one counts neither as a true nor
 a false positive, and they are not in the recall denominator (PASCAL VOC's rule).
@@ -41,6 +45,7 @@ class APAccumulator:
     _scores: dict[int, list[float]] = field(default_factory=lambda: defaultdict(list))
     _tp: dict[int, list[int]] = field(default_factory=lambda: defaultdict(list))  # 1 TP, 0 FP, -1 ignored
     _num_gt: dict[int, int] = field(default_factory=lambda: defaultdict(int))
+    _iou: dict[int, list[float]] = field(default_factory=lambda: defaultdict(list))  # matched IoU, 0 if none
 
     def add(self, det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult) -> None:
         """One frame. det_*: (N, 4), (N,), (N,); gt_*: (M, 4), (M,), (M,) bool."""
@@ -57,14 +62,17 @@ class APAccumulator:
                 self._scores[cls].append(float(det_scores[di]))
                 if ious.shape[1] == 0:
                     self._tp[cls].append(0)
+                    self._iou[cls].append(0.0)
                     continue
                 cand = np.where(taken, -1.0, ious[k])
                 j = int(np.argmax(cand))
                 if cand[j] >= self.iou_threshold:
                     taken[j] = True
                     self._tp[cls].append(-1 if difficult[j] else 1)
+                    self._iou[cls].append(float(cand[j]))
                 else:
                     self._tp[cls].append(0)
+                    self._iou[cls].append(0.0)
 
     def counts_above(self, cls: int, min_score: float) -> tuple[int, int, int]:
         """(true positives, false positives, non-difficult objects) of class ``cls`` counting only
@@ -73,6 +81,13 @@ class APAccumulator:
         scores, tp = np.asarray(self._scores[cls]), np.asarray(self._tp[cls])
         above = tp[scores > min_score]
         return int((above == 1).sum()), int((above == 0).sum()), self._num_gt[cls]
+
+    def mean_iou_above(self, cls: int, min_score: float) -> float | None:
+        """Mean IoU with their objects of the true positives of class ``cls`` scored above
+        ``min_score`` (None if there are none); every one is at least ``iou_threshold``."""
+        scores, tp, iou = (np.asarray(x) for x in (self._scores[cls], self._tp[cls], self._iou[cls]))
+        hit = (tp == 1) & (scores > min_score)
+        return float(iou[hit].mean()) if hit.any() else None
 
     def result(self) -> dict[int, float]:
         """Class id -> AP50 (classes without non-difficult ground truth are left out)."""
