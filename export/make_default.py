@@ -16,11 +16,10 @@ import torch
 
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.sizes import parse_wh
-from amot_cli.synth import render_frames
 from export.arch import recorded_input_hw
 from export.jde_small import DEFAULT_CLASSES, build, count_parameters
 from export.onnx_export import export_onnx
-from export.quantize import quantize_int8
+from export.quantize import quantize_int8, synth_calibration_frames
 
 NAME = "amot-synth-s"
 
@@ -55,9 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     fp32 = args.out_dir / f"{NAME}.onnx"
     report = export_onnx(model, fp32, meta)
     print(report.summary())
-    per_preset = args.calib_frames // 3
-    frames = [f for k, preset in enumerate(("uav", "hard", "easy"))
-              for f in render_frames(preset, seed=args.calib_seed + k, num_frames=per_preset, stride=7)]
+    frames = synth_calibration_frames(args.calib_seed, args.calib_frames)
     q = quantize_int8(fp32, args.out_dir / f"{NAME}-int8.onnx", frames)
     print(f"int8: {q.path} ({q.int8_bytes / 1e6:.2f} MB, fp32 {q.fp32_bytes / 1e6:.2f} MB), "
           f"{q.calib_frames} calibration frames, float nodes: {', '.join(q.excluded_nodes) or 'none'}")

@@ -1,5 +1,10 @@
 """Static int8 quantization (QDQ, per-channel) of a contract ONNX model with onnxruntime.
 
+    python -m export.quantize models/amot-synth-s.onnx models/amot-synth-s-int8.onnx
+
+(re)quantizes a float contract file on ``amot synth`` calibration frames, the same frames as
+``export.make_default`` (:func:`synth_calibration_frames`).
+
 Calibration frames go through the runtime's own pre-processing
 (:func:`amot_cli.detect.preprocess.preprocess`), so activation ranges are those the
 tracker will see. Ops onnxruntime cannot quantize (e.g. ``DeformConv``) stay float between
@@ -8,6 +13,7 @@ with ``amot.source`` noting the quantization.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -27,8 +33,14 @@ from amot_cli.errors import AmotError
 from export.onnx_export import INPUT_NAME, save_atomic, set_metadata
 
 # Outputs kept float by default, per head family: the class scores decide which detections
-# exist and the ReID map feeds every cosine similarity, both sensitive to int8 rounding.
-FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "id"), "gfl": ("cls", "id"),
+# exist and the ReID map feeds every cosine similarity, both sensitive to int8 rounding. A
+# CenterNet head's box size and offset too: one per-tensor uint8 range spans the smallest
+# pedestrian and the largest bus (in cells), so int8 rounding loosened the small boxes, and
+# buses larger than any in the calibration frames were clipped. Measured on amot-synth-s
+# (stage 10, `hard` 3000, 4 x 40 frames; benchmarks/detection_ap.py): pedestrian AP75 0.727
+# with int8 wh/reg, 0.777 with them float (fp32 model 0.775), bus 0.755 / 0.878 (0.875);
+# AP50 unchanged; the two convs have 2 output channels each, so the time barely moves.
+FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "id", "wh", "reg"), "gfl": ("cls", "id"),
                                           "yolo": ("id",)}
 DEFAULT_FP32_HEADS: tuple[str, ...] = FP32_HEADS["centernet"]
 # The ops that get int8 inputs: the compute ops and the layout ops between them. Measured on the
@@ -230,3 +242,31 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
     return QuantReport(path=out_path, calib_frames=len(calib_images), calib_hw=(hw[0], hw[1]),
                        excluded_nodes=tuple(excluded), fp32_bytes=fp32_path.stat().st_size,
                        int8_bytes=out_path.stat().st_size)
+
+
+def synth_calibration_frames(seed: int = 7, num_frames: int = 48) -> list[NDArray[np.uint8]]:
+    """``num_frames`` BGR frames, a third each from ``amot synth`` presets uav / hard / easy
+    (seeds ``seed``, ``seed + 1``, ``seed + 2``, every 7th frame): disjoint from the benchmarks'
+    seeds (1000 and up) and the hm calibration's (500 / 600)."""
+    from amot_cli.synth import render_frames
+
+    per_preset = num_frames // 3
+    return [f for k, preset in enumerate(("uav", "hard", "easy"))
+            for f in render_frames(preset, seed=seed + k, num_frames=per_preset, stride=7)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("fp32", type=Path, help="float contract ONNX file")
+    ap.add_argument("out", type=Path, help="int8 file to write")
+    ap.add_argument("--calib-seed", type=int, default=7)
+    ap.add_argument("--calib-frames", type=int, default=48)
+    args = ap.parse_args(argv)
+    q = quantize_int8(args.fp32, args.out, synth_calibration_frames(args.calib_seed, args.calib_frames))
+    print(f"int8: {q.path} ({q.int8_bytes / 1e6:.2f} MB, fp32 {q.fp32_bytes / 1e6:.2f} MB), "
+          f"{q.calib_frames} calibration frames, float nodes: {', '.join(q.excluded_nodes) or 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -228,7 +228,7 @@ def test_int8_quantization_runs(exported: dict) -> None:
     target = exported["tmp"] / "dla34.int8.onnx"
     report = quantize_int8(exported["path"], target, _calibration_frames(3))
     assert report.int8_bytes < report.fp32_bytes / 2
-    assert len(report.excluded_nodes) == 3  # hm conv + its sigmoid, id conv
+    assert len(report.excluded_nodes) == 5  # hm conv + its sigmoid, id, wh and reg convs
     model = onnx.load(str(target))
     props = {p.key: p.value for p in model.metadata_props}
     assert "int8" in props["amot.source"] and props["amot.classes"] == json.dumps(VISDRONE_TEN)
