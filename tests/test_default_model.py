@@ -48,7 +48,7 @@ def held_out_frames():
     return list(iter_sequence("uav", seed=4242, num_frames=24, jpeg=True))[::3]
 
 
-def _ap(path: Path, frames) -> dict[int, float]:
+def _accumulate(path: Path, frames) -> APAccumulator:
     det = OnnxDetector(path, threads=2, min_score=0.05)
     acc = APAccumulator()
     for f in frames:
@@ -56,11 +56,23 @@ def _ap(path: Path, frames) -> dict[int, float]:
         gt = f.boxes_xywh
         acc.add(d.boxes_xyxy, d.scores, d.classes, np.c_[gt[:, :2], gt[:, :2] + gt[:, 2:]], f.classes,
                 f.visibility < 0.25)
-    return acc.result()
+    return acc
 
 
-def test_detects_cars_and_pedestrians_on_unseen_scenes(held_out_frames) -> None:
-    fp32 = _ap(FP32, held_out_frames)
-    int8 = _ap(INT8, held_out_frames)
+@pytest.fixture(scope="module")
+def matched(held_out_frames) -> dict[str, APAccumulator]:
+    return {"fp32": _accumulate(FP32, held_out_frames), "int8": _accumulate(INT8, held_out_frames)}
+
+
+def test_detects_cars_and_pedestrians_on_unseen_scenes(matched) -> None:
+    fp32, int8 = matched["fp32"].result(), matched["int8"].result()
     assert fp32[4] >= 0.8 and fp32[1] >= 0.5  # car, pedestrian (8 frames: a sanity bound, not the benchmark)
     assert int8[4] >= fp32[4] - 0.05
+
+
+def test_int8_boxes_are_as_tight_as_fp32(matched) -> None:
+    """The box size and offset heads stay float in the int8 file (export.quantize.FP32_HEADS):
+    the mean IoU of its hits above the tracker's 0.4 is the fp32 file's within 0.01 for
+    pedestrians and cars. (With those heads int8 it was 0.024 and 0.029 lower on these frames.)"""
+    for cls in (1, 4):
+        assert matched["int8"].mean_iou_above(cls, 0.4) >= matched["fp32"].mean_iou_above(cls, 0.4) - 0.01
