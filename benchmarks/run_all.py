@@ -31,8 +31,10 @@ OPEN, CLOSE = "<!-- discussion -->", "<!-- /discussion -->"
 
 
 def rebuild_results_md(out: Path, mode: str, argv: list[str], timings: dict[str, float]) -> Path:
-    """RESULTS.md = header + every results/*.md table + the kept discussion block."""
-    path = out.parent / "RESULTS.md"   # benchmarks/RESULTS.md for the default --out
+    """RESULTS.md = header + every results/*.md table + the kept discussion block: benchmarks/RESULTS.md
+    for the default ``--out``, else ``OUT/RESULTS.md`` (never a file beside a folder the user named)."""
+    path = common.REPO / "benchmarks" / "RESULTS.md" if out.resolve() == common.RESULTS_DIR.resolve() \
+        else out / "RESULTS.md"
     old = path.read_text() if path.is_file() else ""
     discussion = old[old.index(OPEN):old.index(CLOSE) + len(CLOSE)] if OPEN in old and CLOSE in old else \
         f"{OPEN}\n## Discussion\n\n(to be written)\n{CLOSE}"

@@ -57,3 +57,22 @@ def test_npz_sink_drops_the_files_of_an_earlier_run(tmp_path) -> None:
     np.save(tmp_path / "keep.npy", np.zeros(1))
     NpzSink(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.npy"]
+
+
+def test_results_md_goes_into_a_named_out_folder_not_beside_it(tmp_path, monkeypatch) -> None:
+    """run_all with ``--out DIR`` writes DIR/RESULTS.md (with DIR's tables), never DIR/../RESULTS.md,
+    which may be anyone's file; only the default --out rebuilds benchmarks/RESULTS.md."""
+    from benchmarks import run_all
+
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "ablation.md").write_text("## Ablation table\n")
+    beside = tmp_path / "RESULTS.md"
+    beside.write_text("someone else's file\n")
+    monkeypatch.setattr(common, "machine_info", lambda: {"nproc": 2, "cpu": "test CPU", "loadavg_1_5_15": [0.0] * 3,
+                                                           "loaded_by_training_job": False})
+    path = run_all.rebuild_results_md(out, "quick", ["--out", str(out)], {"total": 60.0})
+    assert path == out / "RESULTS.md"
+    text = path.read_text()
+    assert "## Ablation table" in text and "<!-- discussion -->" in text and "test CPU" in text
+    assert beside.read_text() == "someone else's file\n"
