@@ -56,8 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     print(report.summary())
     frames = synth_calibration_frames(args.calib_seed, args.calib_frames)
     q = quantize_int8(fp32, args.out_dir / f"{NAME}-int8.onnx", frames)
-    print(f"int8: {q.path} ({q.int8_bytes / 1e6:.2f} MB, fp32 {q.fp32_bytes / 1e6:.2f} MB), "
-          f"{q.calib_frames} calibration frames, float nodes: {', '.join(q.excluded_nodes) or 'none'}")
+    print(q.summary())
     if args.calibrate_hm:
         from export.calibrate_hm import calibrate
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import onnx.numpy_helper
+from google.protobuf.message import DecodeError
 from numpy.typing import NDArray
 from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat,
                                       QuantType, quantize_static)
@@ -39,7 +41,7 @@ from export.onnx_export import INPUT_NAME, save_atomic, set_metadata
 # buses larger than any in the calibration frames were clipped. Measured on amot-synth-s
 # (stage 10, `hard` 3000, 4 x 40 frames; benchmarks/detection_ap.py): pedestrian AP75 0.727
 # with int8 wh/reg, 0.777 with them float (fp32 model 0.775), bus 0.755 / 0.878 (0.875);
-# AP50 unchanged; the two convs have 2 output channels each, so the time barely moves.
+# AP50 unchanged; network time x1.04 (41.0 vs 39.5 ms, benchmarks/net_latency.py interleaved).
 FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "id", "wh", "reg"), "gfl": ("cls", "id"),
                                           "yolo": ("id",)}
 DEFAULT_FP32_HEADS: tuple[str, ...] = FP32_HEADS["centernet"]
@@ -61,6 +63,10 @@ class QuantReport:
     excluded_nodes: tuple[str, ...]
     fp32_bytes: int
     int8_bytes: int
+
+    def summary(self) -> str:
+        return (f"int8: {self.path} ({self.int8_bytes / 1e6:.2f} MB, fp32 {self.fp32_bytes / 1e6:.2f} MB), "
+                f"{self.calib_frames} calibration frames, float nodes: {', '.join(self.excluded_nodes) or 'none'}")
 
 
 class FrameCalibrationReader(CalibrationDataReader):
@@ -262,9 +268,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calib-seed", type=int, default=7)
     ap.add_argument("--calib-frames", type=int, default=48)
     args = ap.parse_args(argv)
-    q = quantize_int8(args.fp32, args.out, synth_calibration_frames(args.calib_seed, args.calib_frames))
-    print(f"int8: {q.path} ({q.int8_bytes / 1e6:.2f} MB, fp32 {q.fp32_bytes / 1e6:.2f} MB), "
-          f"{q.calib_frames} calibration frames, float nodes: {', '.join(q.excluded_nodes) or 'none'}")
+    if not args.fp32.is_file():
+        ap.error(f"{args.fp32}: no such file")
+    try:
+        props = {p.key: p.value for p in onnx.load_model(str(args.fp32)).metadata_props}
+        ModelMeta.from_props(props, where=str(args.fp32))   # a contract file, before rendering frames
+        q = quantize_int8(args.fp32, args.out, synth_calibration_frames(args.calib_seed, args.calib_frames))
+    except DecodeError as exc:
+        print(f"error: {args.fp32}: not an ONNX model ({exc})", file=sys.stderr)
+        return 1
+    except AmotError as exc:   # not a contract file (the message names it)
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(q.summary())
     return 0
 
 

@@ -45,3 +45,21 @@ def test_bundled_int8_weights_are_7_bit(name: str) -> None:
     weights = [numpy_helper.to_array(t) for t in model.graph.initializer if t.data_type == TensorProto.INT8]
     assert len(weights) > 10
     assert max(int(np.abs(w.astype(np.int32)).max()) for w in weights) <= 64
+
+
+def test_cli_refuses_a_broken_or_non_contract_file_in_one_line(tmp_path, capsys) -> None:
+    """``python -m export.quantize``: a file that is not ONNX, and an ONNX file without the
+    contract metadata, each give one line on stderr and exit 1, before any frame is rendered,
+    and nothing is written."""
+    from export.quantize import main
+
+    garbage = tmp_path / "garbage.onnx"
+    garbage.write_bytes(b"not a model")
+    plain = tmp_path / "plain.onnx"
+    onnx.save_model(_qdq_model(0.02), str(plain))
+    for src in (garbage, plain):
+        out = tmp_path / "out-int8.onnx"
+        assert main([str(src), str(out)]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {src}") and err.count("\n") == 1 and "Traceback" not in err
+        assert not out.exists()
