@@ -99,7 +99,7 @@ def measure(model: Path, input_hw: tuple[int, int], video: Path, save_video: boo
     fps = med(r["fps_end_to_end"] for r in runs)
     net_ms = med(alone)
     stage_net = med(r["stage_ms"]["network"] for r in runs)
-    return {"model": model.name, "source": detector.meta.source, "input_hw": list(input_hw),
+    return {"model": model.name, "model_path": str(model), "source": detector.meta.source, "input_hw": list(input_hw),
             "save_video": save_video, "decode_threads": src.video_decode_threads(),
             "frames": runs[0]["frames"], "repeats": repeats,
             "fps_end_to_end": round(fps, 2),
@@ -142,8 +142,11 @@ def render(payload: dict[str, Any]) -> str:
                *[f"assoc:{s}" for s in STEPS]]
     body = []
     nan = float("nan")
+    # two files of one name (models/x.onnx and runs/y/x.onnx) are told apart by their paths
+    label = common.model_labels([r.get("model_path", r["model"]) for r in payload["rows"]])
+    name = {id(r): label[r.get("model_path", r["model"])] for r in payload["rows"]}
     for r in payload["rows"]:
-        body.append([r["model"], f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
+        body.append([name[id(r)], f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
                      str(r.get("decode_threads", "–")), f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', nan):.1f}",
                      f"{r.get('ratio', nan):.2f}", f"{r.get('ratio_in_run', nan):.2f}",
                      f"{r.get('cpu_ms_per_frame', nan):.1f}", f"{r.get('network_alone_cpu_ms', nan):.1f}",
@@ -155,9 +158,9 @@ def render(payload: dict[str, Any]) -> str:
     for r in payload["rows"]:
         if "int8" in r["model"] and r["input_hw"] == payload["default_hw"]:
             goal = TARGETS[r["save_video"]]
-            tgt.append([f"{'with' if r['save_video'] else 'without'} video output", f"≥ {goal:.0f}",
+            tgt.append([name[id(r)], f"{'with' if r['save_video'] else 'without'} video output", f"≥ {goal:.0f}",
                         f"{r['fps_end_to_end']:.1f}", "met" if r["fps_end_to_end"] >= goal else "NOT met"])
-    lines += [common.markdown_table(["case", "target FPS", "measured", ""], tgt) if tgt else "(no int8 run)", ""]
+    lines += [common.markdown_table(["model", "case", "target FPS", "measured", ""], tgt) if tgt else "(no int8 run)", ""]
     peers = peer_times(Path(payload["results_dir"]))
     lines += ["### Tracker update time on identical detections (from frame_stride.json, stride 1)", ""]
     lines += [common.markdown_table(["tracker", "ms/frame", "frames"], peers) if peers else

@@ -1,0 +1,23 @@
+"""benchmarks/speed.py's report: two model files of one name (the bundled file and an older
+one under runs/) are told apart by their paths in both tables, on a recorded payload."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from benchmarks import speed
+
+RECORDED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "stage11_float_boxes" / "speed_ab" / "speed.json"
+
+
+def test_same_named_models_are_labelled_by_path() -> None:
+    payload = json.loads(RECORDED.read_text())
+    assert {r["model"] for r in payload["rows"]} == {"amot-synth-s-int8.onnx"}   # one file name, two files
+    text = speed.render(payload)
+    for path in ("runs/whf/old/amot-synth-s-int8.onnx", "models/amot-synth-s-int8.onnx"):
+        rows = [line for line in text.splitlines() if line.startswith(f"| {path} |")]
+        assert len(rows) == 4   # two end-to-end rows (video off / on) and two target rows
+    # a payload written before model_path existed still renders, by file name
+    for r in payload["rows"]:
+        del r["model_path"]
+    assert "| amot-synth-s-int8.onnx | 672x384 |" in speed.render(payload)
