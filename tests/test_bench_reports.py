@@ -1,5 +1,6 @@
 """benchmarks/speed.py's report: two model files of one name (the bundled file and an older
-one under runs/) are told apart by their paths in both tables, on a recorded payload."""
+one under runs/) are told apart by their paths in both tables, on a recorded payload (a copy of
+``benchmarks/results/stage11_float_boxes/speed_ab/speed.json``, kept as a fixture)."""
 from __future__ import annotations
 
 import json
@@ -7,7 +8,7 @@ from pathlib import Path
 
 from benchmarks import speed
 
-RECORDED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "stage11_float_boxes" / "speed_ab" / "speed.json"
+RECORDED = Path(__file__).resolve().parent / "fixtures" / "speed_same_name_models.json"
 
 
 def test_same_named_models_are_labelled_by_path() -> None:
