@@ -80,13 +80,19 @@ def size_bin_counts(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_d
     of the non-difficult objects and of those matched by ``match_at_threshold`` above ``HIGH``
     and above ``LOW`` (one matching per threshold, the recall table's; then binned).
     Arrays as ``outcomes_at_threshold``'s; gt_bins (M,) int from ``size_bins``."""
+    found = {name: match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+                                      min_score=min_score)[1] for name, min_score in (("high", HIGH), ("low", LOW))}
+    return binned_recall_counts(found, gt_classes, gt_difficult, gt_bins)
+
+
+def binned_recall_counts(found: dict[str, np.ndarray], gt_classes, gt_difficult, gt_bins) -> Counter:
+    """``size_bin_counts`` from the found flags (M,) bool that ``match_at_threshold`` returned
+    per threshold name ("high", "low"), for a caller that has run those matchings already."""
     out: Counter = Counter()
     counted = ~np.asarray(gt_difficult, bool)
     keys = list(zip(np.asarray(gt_classes, int)[counted].tolist(), np.asarray(gt_bins, int)[counted].tolist()))
-    for name, min_score in (("high", HIGH), ("low", LOW)):
-        _, found = match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
-                                      min_score=min_score)
-        for (c, b), hit in zip(keys, found[counted].tolist()):
+    for name, hits in found.items():
+        for (c, b), hit in zip(keys, hits[counted].tolist()):
             out[(c, b, name, "gt")] += 1
             out[(c, b, name, "tp")] += hit
     return +out   # drop the zero counts
@@ -215,9 +221,11 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         acc.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc75.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc_visible.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
-        causes.update(outcomes_at_threshold(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden))
-        by_size.update(size_bin_counts(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden,
-                                       size_bins(gt_xyxy, lb.ratio)))
+        at = {name: match_at_threshold(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden, min_score=t)
+              for name, t in (("high", HIGH), ("low", LOW))}   # one matching per threshold for both tables
+        causes.update(at["high"][0])
+        by_size.update(binned_recall_counts({name: m[1] for name, m in at.items()}, f.classes[g], hidden,
+                                            size_bins(gt_xyxy, lb.ratio)))
     ap_by_class, ap_visible_by_class = acc.result(), acc_visible.result()
     ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_by_class.items())}
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),

@@ -143,10 +143,13 @@ def render(payload: dict[str, Any]) -> str:
     body = []
     nan = float("nan")
     # two files of one name (models/x.onnx and runs/y/x.onnx) are told apart by their paths
-    label = common.model_labels([r.get("model_path", r["model"]) for r in payload["rows"]])
-    name = {id(r): label[r.get("model_path", r["model"])] for r in payload["rows"]}
+    labels = common.model_labels([r.get("model_path", r["model"]) for r in payload["rows"]])
+
+    def label(r: dict[str, Any]) -> str:
+        return labels[r.get("model_path", r["model"])]
+
     for r in payload["rows"]:
-        body.append([name[id(r)], f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
+        body.append([label(r), f"{r['input_hw'][1]}x{r['input_hw'][0]}", "yes" if r["save_video"] else "no",
                      str(r.get("decode_threads", "–")), f"{r['fps_end_to_end']:.1f}", f"{r.get('fps_network_alone', nan):.1f}",
                      f"{r.get('ratio', nan):.2f}", f"{r.get('ratio_in_run', nan):.2f}",
                      f"{r.get('cpu_ms_per_frame', nan):.1f}", f"{r.get('network_alone_cpu_ms', nan):.1f}",
@@ -158,7 +161,7 @@ def render(payload: dict[str, Any]) -> str:
     for r in payload["rows"]:
         if "int8" in r["model"] and r["input_hw"] == payload["default_hw"]:
             goal = TARGETS[r["save_video"]]
-            tgt.append([name[id(r)], f"{'with' if r['save_video'] else 'without'} video output", f"≥ {goal:.0f}",
+            tgt.append([label(r), f"{'with' if r['save_video'] else 'without'} video output", f"≥ {goal:.0f}",
                         f"{r['fps_end_to_end']:.1f}", "met" if r["fps_end_to_end"] >= goal else "NOT met"])
     lines += [common.markdown_table(["model", "case", "target FPS", "measured", ""], tgt) if tgt else "(no int8 run)", ""]
     peers = peer_times(Path(payload["results_dir"]))
