@@ -35,6 +35,8 @@ STAGES = ("decode", "preprocess", "network", "decode_heads", "association", "dra
 _END = object()
 #: niceness added to the decode and encode threads (and the ffmpeg encoder they start), Linux only
 BACKGROUND_NICENESS = 5
+#: seconds without an encoded frame after which a finishing video writer gives up
+ENCODER_STALL_S = 60.0
 
 
 def yield_to_network(increment: int = BACKGROUND_NICENESS) -> None:
@@ -229,11 +231,36 @@ class _Writer(threading.Thread):
                 self.draw_s += t1 - t0
                 self.encode_s += time.perf_counter() - t1
             except BaseException as exc:  # noqa: BLE001 - reported by finish()
-                self.error = exc
+                self.error = self.error or exc   # the first cause (finish() may have named a stall)
 
     def finish(self, keep: bool) -> None:
-        self.inbox.put(_END)
-        self.join()
+        """Drain the queue and finish (``keep``) or delete the video. Bounded: if the encoder
+        takes no frame for :data:`ENCODER_STALL_S`, it is killed and the video is not kept (the
+        stop path of a stream must end; a second Ctrl-C is ignored while it runs)."""
+        progress = [self.video.frames, time.monotonic()]
+
+        def stalled() -> bool:
+            if self.video.frames != progress[0]:
+                progress[:] = [self.video.frames, time.monotonic()]
+            return time.monotonic() - progress[1] > ENCODER_STALL_S
+
+        while True:
+            try:
+                self.inbox.put(_END, timeout=0.5)
+                break
+            except queue.Full:
+                if stalled():
+                    break
+        while self.is_alive() and not stalled():
+            self.join(0.5)
+        if self.is_alive():   # ffmpeg stopped reading: kill it, which unblocks the thread
+            self.error = self.error or AmotError(f"the encoder took no frame for {ENCODER_STALL_S:.0f} s")
+            self.video.abort()
+            try:   # the thread now skips what is queued; the end mark lets it return
+                self.inbox.put(_END, timeout=5.0)
+            except queue.Full:
+                pass
+            self.join(5.0)
         if keep and self.error is None:
             self.video.close()
         else:

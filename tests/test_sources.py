@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
-import time
 from pathlib import Path
 
 import cv2
@@ -273,47 +272,3 @@ def test_non_ascii_paths(video: Path, tmp_path: Path) -> None:
     shutil.copy(video, clip)
     src = open_source(clip)
     assert src.name == "клип" and next(iter(src.frames()))[0] == 1
-
-
-def test_video_aborted_before_its_first_frame_is_removed_silently(tmp_path: Path, capfd, caplog) -> None:
-    """A stop between starting the encoder and its first frame (e.g. Ctrl-C) leaves no file
-    and no "No frames have been written" warning from imageio-ffmpeg on stderr."""
-    import gc
-    import logging
-
-    from amot_cli.io.video_writer import H264Writer
-
-    writer = H264Writer(tmp_path / "clip.mp4", 25.0)
-    writer.open(64, 48)
-    writer.abort()
-    assert list(tmp_path.iterdir()) == []
-    assert capfd.readouterr().err == ""
-    # also once the logger has warned before in this process (a long-lived batch worker): logging
-    # caches "warnings enabled" per logger, and assigning Logger.level does not clear that cache
-    # (pytest's log capture takes the records, so they are checked there rather than on stderr)
-    logging.getLogger("imageio_ffmpeg").warning("an earlier warning")
-    caplog.clear()
-    writer = H264Writer(tmp_path / "clip2.mp4", 25.0)
-    writer.open(64, 48)
-    writer.abort()
-    assert list(tmp_path.iterdir()) == []
-    assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []
-    # and when no abort() runs at all: a stop that leaves the encoder to the garbage collector,
-    # before its first frame (quiet) and after some (its partial file goes too)
-    writer = H264Writer(tmp_path / "clip3.mp4", 25.0)
-    writer.open(64, 48)
-    del writer
-    gc.collect()
-    assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == []
-    writer, partial = H264Writer(tmp_path / "clip4.mp4", 25.0), tmp_path / ".clip4.partial.mp4"
-    deadline = time.monotonic() + 20
-    while not partial.exists() and time.monotonic() < deadline:   # ffmpeg creates it when it likes
-        writer.write(np.zeros((48, 64, 3), np.uint8))
-        time.sleep(0.01)
-    assert partial.exists()
-    del writer
-    gc.collect()
-    assert list(tmp_path.iterdir()) == []
-    # other imageio-ffmpeg warnings still get through
-    logging.getLogger("imageio_ffmpeg").warning("something else")
-    assert [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"] == ["something else"]

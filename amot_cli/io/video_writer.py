@@ -1,16 +1,29 @@
-"""H.264 (yuv420p, +faststart) mp4 writing through the ffmpeg bundled by imageio-ffmpeg.
+"""H.264 (yuv420p, +faststart) mp4 writing through the ffmpeg executable bundled by imageio-ffmpeg.
 
 OpenCV's pip wheel cannot encode H.264, and its ``mp4v`` files do not play in browsers, so we
 pipe raw BGR frames into imageio-ffmpeg's ffmpeg (``libx264``). The file is written under a
 temporary name in the target folder and renamed on :meth:`H264Writer.close`; :meth:`abort`
 (or an exception inside ``with``) removes it, so a half-written video never appears.
+
+Why the process is started here and not by ``imageio_ffmpeg.write_frames``: that generator
+starts ffmpeg with ``preexec_fn=os.setpgrp`` (to keep a terminal's Ctrl-C away from the
+encoder). A ``preexec_fn`` runs Python in the forked child before ``exec``, which can deadlock
+in a process whose other threads hold locks at the fork (imageio-ffmpeg issue #58): the child
+never becomes ffmpeg, the first frame fills the pipe and the tracker hangs, ignoring even its
+own stop signal (seen once in CI, with onnxruntime busy in the network thread). Here
+``start_new_session=True`` does the same job (a new session is a new process group) inside
+CPython's fork-exec code, with no Python in the child, so ``subprocess`` may use ``vfork``.
+Only the executable comes from imageio-ffmpeg.
 """
 from __future__ import annotations
 
-import logging
 import os
+import subprocess
+import tempfile
 import weakref
+from fractions import Fraction
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,30 +33,36 @@ from amot_cli.errors import AmotError
 #: libx264 presets offered by ``amot track --x264-preset`` (fastest first)
 X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium")
 
-
-class _NoFramesFilter(logging.Filter):
-    """Drops imageio-ffmpeg's "No frames have been written; the written video is invalid."
-
-    The generator logs it whenever it is closed before its first frame: by :meth:`H264Writer.abort`,
-    but also when it is garbage-collected after a stop signal came at the wrong moment, outside
-    any code of ours. A writer never keeps such a file (``abort`` deletes it), so the warning
-    only adds noise to a clean stop's one-line message. A filter on the logger catches every
-    path; raising the logger's level around ``abort`` caught only that one."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith("No frames have been written")
+#: seconds :meth:`H264Writer.close` waits for ffmpeg to flush its last frames before giving up
+CLOSE_TIMEOUT_S = 120.0
 
 
-_NO_FRAMES_FILTER = _NoFramesFilter()
-
-
-def _discard(gen, tmp: Path) -> None:
-    """Stop the encoder generator ``gen`` and delete its partial file ``tmp``."""
+def _discard(proc: subprocess.Popen, log: IO[bytes], tmp: Path) -> None:
+    """Kill the encoder ``proc`` and delete its partial file ``tmp`` (abort, or the collector)."""
     try:
-        gen.close()
-    except Exception:  # noqa: BLE001 - the partial file is removed either way
+        proc.kill()
+        proc.wait(timeout=10)
+    except (OSError, subprocess.TimeoutExpired):  # already gone, or a zombie we cannot reap
         pass
+    for f in (proc.stdin, log):
+        try:
+            if f is not None:
+                f.close()
+        except OSError:   # a broken pipe's buffered bytes cannot be flushed: nothing to keep
+            pass
     tmp.unlink(missing_ok=True)
+
+
+def _first_error(log: IO[bytes]) -> str:
+    """The first line ffmpeg wrote to its log (``-v error``: errors only; the first names the
+    cause, the rest are its consequences), or a placeholder."""
+    try:
+        log.seek(0)
+        lines = [ln.strip() for ln in log.read(8000).decode("utf-8", "replace").splitlines()]
+    except (OSError, ValueError):
+        lines = []
+    lines = [ln for ln in lines if ln]
+    return lines[0] if lines else "no message from ffmpeg"
 
 
 class H264Writer:
@@ -54,57 +73,102 @@ class H264Writer:
         self.path = Path(path)
         self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         self.fps, self.crf, self.preset, self.threads = float(fps), crf, preset, threads
-        self._gen = None
-        self._cleanup: weakref.finalize | None = None   # abort(), or the garbage collector
+        self._proc: subprocess.Popen | None = None
+        self._log: IO[bytes] | None = None
+        self._cleanup: weakref.finalize | None = None   # abort(), or the garbage collector / exit
         self._size: tuple[int, int] | None = None
+        self._aborted = False
         self.frames = 0
 
-    def open(self, width: int, height: int) -> None:
-        """Start ffmpeg for frames of ``width`` x ``height`` (``write`` does it on the first frame).
-
-        Starting ffmpeg forks; call this from the thread that runs NumPy/BLAS work, not
-        concurrently with it (OpenBLAS' fork handler can deadlock a running BLAS call).
-        """
+    def command(self, width: int, height: int) -> list[str]:
+        """The ffmpeg command line for ``width`` x ``height`` frames (odd sizes are scaled to
+        the next even one: yuv420p needs even sides)."""
         try:
             import imageio_ffmpeg
         except ImportError:  # pragma: no cover - a declared dependency
             raise AmotError("video output needs imageio-ffmpeg: pip install imageio-ffmpeg") from None
-        logging.getLogger("imageio_ffmpeg").addFilter(_NO_FRAMES_FILTER)   # once: filters are a set
+        fps = Fraction(self.fps).limit_denominator(100000)
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-nostats", "-v", "error", "-y",
+               "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{width}x{height}", "-r", str(fps), "-i", "-",
+               "-an", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", str(self.crf), "-preset", self.preset,
+               "-threads", str(self.threads), "-movflags", "+faststart"]
+        if width % 2 or height % 2:
+            cmd += ["-vf", f"scale={width + width % 2}:{height + height % 2}"]
+        return cmd + ["-f", "mp4", str(self.tmp)]
+
+    def open(self, width: int, height: int) -> None:
+        """Start ffmpeg for frames of ``width`` x ``height`` (``write`` does it on the first frame)."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        cmd = self.command(width, height)
         self._size = (width, height)
-        self._gen = imageio_ffmpeg.write_frames(
-            str(self.tmp), (width, height), fps=self.fps, codec="libx264", pix_fmt_in="bgr24",
-            pix_fmt_out="yuv420p", macro_block_size=2, quality=None, bitrate=None,
-            output_params=["-crf", str(self.crf), "-preset", self.preset, "-movflags", "+faststart",
-                           "-threads", str(self.threads)],
-            ffmpeg_log_level="error")
+        self._log = tempfile.TemporaryFile()
+        try:
+            self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                          stderr=self._log, start_new_session=True)
+        except OSError as exc:
+            self._log.close()
+            raise AmotError(f"{self.path.name}: cannot start ffmpeg: {exc.strerror or exc}") from None
         # a writer dropped without close() or abort() (a stop at a bad moment) still removes its
         # partial file, when it is collected or at exit
-        self._cleanup = weakref.finalize(self, _discard, self._gen, self.tmp)
-        self._gen.send(None)
+        self._cleanup = weakref.finalize(self, _discard, self._proc, self._log, self.tmp)
 
     def write(self, frame_bgr: NDArray[np.uint8]) -> None:
+        """Append one (H, W, 3) BGR uint8 frame (the size of the first)."""
         h, w = frame_bgr.shape[:2]
-        if self._gen is None:
+        if self._aborted:
+            raise AmotError(f"{self.path.name}: the writer was aborted")
+        if self._proc is None:
             self.open(w, h)
         elif (w, h) != self._size:
             raise AmotError(f"{self.path.name}: frame size changed from {self._size} to {(w, h)}")
-        self._gen.send(np.ascontiguousarray(frame_bgr))
+        assert self._proc is not None and self._proc.stdin is not None
+        try:
+            self._proc.stdin.write(np.ascontiguousarray(frame_bgr, dtype=np.uint8).data)
+        except OSError:   # ffmpeg exited (bad option, disk full): say what it said
+            raise AmotError(f"{self.path.name}: ffmpeg stopped: {self._reason()}") from None
         self.frames += 1
 
+    def _reason(self) -> str:
+        if self._proc is not None:
+            try:
+                self._proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+        return _first_error(self._log) if self._log is not None else "no message from ffmpeg"
+
     def close(self) -> None:
-        """Finish the file and move it into place."""
-        if self._gen is None:
+        """Finish the file (ffmpeg flushes its last frames) and move it into place. A writer
+        that received no frame keeps no file (an mp4 without frames plays nowhere): error."""
+        proc, log = self._proc, self._log
+        if proc is None or log is None:
             return
-        gen, self._gen = self._gen, None
+        try:
+            if self.frames == 0:
+                raise AmotError(f"{self.path.name}: no frame was written")
+            try:
+                proc.stdin.close()   # type: ignore[union-attr]
+            except OSError:
+                pass   # ffmpeg is gone: its exit status below says why
+            try:
+                rc = proc.wait(timeout=CLOSE_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                raise AmotError(f"{self.path.name}: ffmpeg did not finish within {CLOSE_TIMEOUT_S:.0f} s") from None
+            if rc != 0:
+                raise AmotError(f"{self.path.name}: ffmpeg failed (exit {rc}): {_first_error(log)}")
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        self._proc = None
         if self._cleanup is not None:
             self._cleanup.detach()
-        gen.close()
-        os.replace(self.tmp, self.path)
+        log.close()
 
     def abort(self) -> None:
-        """Stop writing and delete the partial file (quietly: see :class:`_NoFramesFilter`)."""
-        self._gen = None
+        """Stop writing and delete the partial file (from any thread: a write blocked on the
+        pipe then fails, and later writes are refused)."""
+        self._aborted = True
+        self._proc = None
         if self._cleanup is not None:
             self._cleanup()   # runs once: a second abort() or the collector finds it done
         self.tmp.unlink(missing_ok=True)
