@@ -94,3 +94,22 @@ def run_amot(args: list[str]) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     return 0
+
+
+def communicate_or_dump(proc, timeout_s: float) -> tuple[str, str]:
+    """``proc.communicate(timeout=timeout_s)``; if the process hangs instead, SIGABRT makes its
+    faulthandler (started by ``PYTHONFAULTHANDLER=1`` in its environment) print every thread's
+    stack, and the test fails with that dump: a rare hang leaves its cause in the CI log."""
+    import signal
+    import subprocess
+
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        try:
+            out, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        raise AssertionError(f"the process hung for {timeout_s:.0f} s; its threads:\n{err}") from None

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import make_contract_model
+from conftest import communicate_or_dump, make_contract_model
 from amot_cli.synth.writer import write_sequences
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,7 +37,8 @@ def amot_cmd(*args: object) -> list[str]:
 
 
 def amot_env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    return {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+            "PYTHONFAULTHANDLER": "1"}
 
 
 def wait_for(predicate, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
@@ -64,7 +65,7 @@ def test_signal_mid_batch_is_clean_then_resume(batch: Path, tmp_path: Path, sign
         first_done = (lambda: (out / "a-short.txt").is_file()) if workers == 1 else (lambda: True)
         wait_for(lambda: first_done() and (out / ".b-long.partial.mp4").is_file(), 120, proc)
         proc.send_signal(signum)
-        _, err = proc.communicate(timeout=60)
+        _, err = communicate_or_dump(proc, 60)
     finally:
         if proc.poll() is None:
             proc.kill()

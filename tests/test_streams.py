@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import make_contract_model, run_amot
+from conftest import communicate_or_dump, make_contract_model, run_amot
 from amot_cli.io.mot_text import read_mot
 from amot_cli.io.streams import is_live_input, open_stream, stream_name
 
@@ -46,7 +46,8 @@ def serve(url: str, seconds: float, fps: int, listen: bool) -> subprocess.Popen:
 
 
 def amot(*args: object, **kw) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "PYTHONFAULTHANDLER": "1"}
     return subprocess.Popen([sys.executable, "-c", "from amot_cli.cli import main; main()", *map(str, args)],
                             env=env, text=True, **kw)
 
@@ -154,7 +155,7 @@ def test_udp_stream_stopped_by_sigterm_keeps_outputs(model: Path, tmp_path: Path
         while not (txt.is_file() and len(txt.read_text().splitlines()) > 20) and time.monotonic() < end:
             time.sleep(0.05)
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
+        _, err = communicate_or_dump(proc, 60)
     finally:
         stop(proc, sender)
     assert proc.returncode == 143, err
