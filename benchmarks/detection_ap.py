@@ -56,6 +56,7 @@ from amot_cli.synth.writer import sequence_seed
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.common import model_labels  # noqa: E402
+from benchmarks.report import report_path  # noqa: E402
 
 VEHICLES = (4, 5, 6, 9)
 HIGH = 0.4
@@ -272,7 +273,7 @@ def main() -> int:
               "num_seqs": args.num_seqs, "frames_per_seq": args.frames,
               "distinct_objects": distinct_objects(frames), "results": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    report_path(args.out, ".json").write_text(json.dumps(result, indent=2) + "\n")
     classes = sorted({c for r in rows for c in r["ap50"]})
     lines = [f"Detection AP50 on {args.num_seqs} x {args.frames} frames of `--preset {args.preset}` "
              f"(seed {args.seed}); {result['date']}, {result['machine']}", "",
@@ -320,7 +321,7 @@ def main() -> int:
             cells = [f"{v['objects']} / {v['recall_above_high']:.3f} / {v['recall_above_low']:.3f}"
                      if (v := per_bin.get(b)) else "" for b in bins]
             lines.append(f"| {label[r['model']]} | {name} | " + " | ".join(cells) + " |")
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    report_path(args.out, ".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

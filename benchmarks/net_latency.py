@@ -22,6 +22,10 @@ import numpy as np
 from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size
 from amot_cli.synth import render_frames
 
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.report import report_path  # noqa: E402
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -48,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"command": "python " + " ".join(sys.argv), "frames": args.frames, "threads": args.threads,
               "loadavg": os.getloadavg(), "results": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    report_path(args.out, ".json").write_text(json.dumps(result, indent=2) + "\n")
     for r in rows:
         h, w = r["input_hw"]
         print(f"{r['model']} at {w}x{h}: {r['median_ms']:.1f} ms (x{r['ratio_to_first']:.2f})")

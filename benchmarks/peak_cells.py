@@ -46,6 +46,7 @@ from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
 from amot_cli.metrics.detection import iou_xyxy  # noqa: E402
 from amot_cli.metrics.preprocess import kept_outside_regions  # noqa: E402
 from benchmarks.common import model_labels  # noqa: E402
+from benchmarks.report import report_path  # noqa: E402
 from benchmarks.detection_ap import HIGH, load_frames  # noqa: E402
 
 COUNTS = ("objects", "found", "found off-centre", "misplaced", "misplaced, peak off-centre",
@@ -141,7 +142,7 @@ def main() -> int:
               "command": "python " + " ".join(sys.argv), "preset": args.preset, "seed": args.seed,
               "num_seqs": args.num_seqs, "frames_per_seq": args.frames, "results": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    report_path(args.out, ".json").write_text(json.dumps(result, indent=2) + "\n")
     label = model_labels([r["model"] for r in rows])
     lines = [f"Peaks above {HIGH} and their boxes on {args.num_seqs} x {args.frames} frames of `--preset "
              f"{args.preset}` (seed {args.seed}); {result['date']}, {result['machine']}", "",
@@ -153,7 +154,7 @@ def main() -> int:
     for r in rows:
         for name, v in r["counts"].items():
             lines.append(f"| {label[r['model']]} | {name} | " + " | ".join(str(v[k]) for k in COUNTS) + " |")
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    report_path(args.out, ".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -34,6 +34,7 @@ from amot_cli.synth.writer import sequence_seed
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.common import model_labels  # noqa: E402
+from benchmarks.report import report_path  # noqa: E402
 
 
 def sequence_frames(preset: str, seed: int, index: int, frames: int):
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
               "machine": f"{platform.machine()}, {os.cpu_count()} cores", "command": "python " + " ".join(sys.argv),
               "num_seqs": args.num_seqs, "frames_per_seq": args.frames, "gaps": list(gaps), "results": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    report_path(args.out, ".json").write_text(json.dumps(result, indent=2) + "\n")
     classes = sorted({c for r in rows for c in r["ap50"]})
     head = " | ".join(f"loc g{g} | id g{g}" for g in gaps)
     lines = ["## ReID diagnostic: what AMC's whole-map query finds (`benchmarks/reid.py`)", "",
@@ -92,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                            for g in gaps)
         lines.append(f"| {label[r['model']]} | {r['preset']}:{r['seed']} x {r['num_seqs']} | {cells} | "
                      + " | ".join(f"{r['ap50'].get(c, float('nan')):.3f}" for c in classes) + " |")
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    report_path(args.out, ".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

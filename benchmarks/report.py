@@ -101,6 +101,15 @@ def header_lines(title: str, payload: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+def report_path(out: str | Path, suffix: str) -> Path:
+    """The ``suffix`` (".json" / ".md") file of the report ``--out`` names: ``out`` is a stem, or
+    the stem with ".json" or ".md". Not ``Path.with_suffix``: a stem such as ``runs/iou_0.5``
+    would lose its ".5", and two reports of one sweep would overwrite each other."""
+    out = Path(out)
+    stem = out.with_suffix("") if out.suffix in (".json", ".md") else out
+    return stem.with_name(stem.name + suffix)
+
+
 def write_results(out_dir: str | Path, name: str, payload: dict[str, Any], markdown: str) -> None:
     """``<out>/<name>.json`` and ``<out>/<name>.md``; the markdown is printed too."""
     out = Path(out_dir)

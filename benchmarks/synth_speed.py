@@ -20,6 +20,10 @@ import numpy as np
 
 from amot_cli.synth import iter_sequence
 
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.report import report_path  # noqa: E402
+
 
 def fps(preset: str, frames: int, render: bool, jpeg: bool, seed: int) -> float:
     it = iter_sequence(preset, seed, frames, size=(1280, 720), render=render, jpeg=jpeg)
@@ -46,13 +50,13 @@ def main() -> int:
     result = {"date": dt.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
               "load_avg_1min": round(load, 2), "command": "python " + " ".join(sys.argv), "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    report_path(args.out, ".json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [f"Synthetic scene generator, frames/s at 1280x720 (median of {args.repeats} sequences of "
              f"{args.frames} frames); {result['date']}, {result['machine']}, load {load:.1f}", "",
              f"`{result['command']}`", "", "| preset | render | render + JPEG | ground truth only |",
              "|---|---|---|---|"]
     lines += [f"| {r['preset']} | {r['render']} | {r['render_jpeg']} | {r['gt_only']} |" for r in rows]
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    report_path(args.out, ".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -22,3 +22,13 @@ def test_same_named_models_are_labelled_by_path() -> None:
     for r in payload["rows"]:
         del r["model_path"]
     assert "| amot-synth-s-int8.onnx | 672x384 |" in speed.render(payload)
+
+
+def test_report_path_keeps_dots_inside_the_stem() -> None:
+    from benchmarks.report import report_path
+
+    assert report_path(Path("r/iou_0.5"), ".md") == Path("r/iou_0.5.md")
+    assert report_path(Path("r/iou_0.7"), ".json") == Path("r/iou_0.7.json")
+    assert report_path(Path("r/reid.json"), ".md") == Path("r/reid.md")
+    assert report_path(Path("r/reid.md"), ".json") == Path("r/reid.json")
+    assert report_path("detection_ap", ".json") == Path("detection_ap.json")
