@@ -27,7 +27,7 @@ from amot_cli.io.frame_sink import FrameSink
 from amot_cli.io.mot_text import MotTable, write_mot, write_visdrone
 from amot_cli.io.sources import FrameReadError, FrameSource
 from amot_cli.io.video_writer import H264Writer
-from amot_cli.signals import raise_if_stopped, signal_name
+from amot_cli.signals import polled, raise_if_stopped, signal_name
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.tracker import Tracker
 
@@ -35,6 +35,8 @@ STAGES = ("decode", "preprocess", "network", "decode_heads", "association", "dra
 _END = object()
 #: niceness added to the decode and encode threads (and the ffmpeg encoder they start), Linux only
 BACKGROUND_NICENESS = 5
+#: seconds the main thread waits on a queue between checks for a stop signal
+POLL_S = 0.1
 #: seconds without an encoded frame after which a finishing video writer gives up
 ENCODER_STALL_S = 60.0
 
@@ -173,6 +175,26 @@ class _Network(threading.Thread):
                 return
 
 
+def _get_polling(q: queue.Queue) -> object:
+    """``q.get()`` for the main thread inside :func:`~amot_cli.signals.polled`: waits in short
+    slices and raises a recorded stop signal between them."""
+    while True:
+        try:
+            return q.get(timeout=POLL_S)
+        except queue.Empty:
+            raise_if_stopped()
+
+
+def _put_polling(q: queue.Queue, item: object) -> None:
+    """``q.put(item)`` for the main thread inside :func:`~amot_cli.signals.polled`."""
+    while True:
+        try:
+            q.put(item, timeout=POLL_S)
+            return
+        except queue.Full:
+            raise_if_stopped()
+
+
 def _put_until_stopped(q: queue.Queue, item: object, stop: threading.Event) -> bool:
     while not stop.is_set():
         try:
@@ -309,42 +331,43 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
         writer.start()
     sink = FrameSink.open(source, out_dir, opts)
     try:
-        while True:
-            raise_if_stopped()
-            item = network.out.get()
-            if item is _END:
-                break
-            if isinstance(item, FrameReadError):
-                res.status, res.broke_at_frame, res.error = "partial", item.frame, str(item)
-                continue
-            if isinstance(item, BaseException):
-                raise item
-            number, image, (tensor, lb), decode_s, preprocess_s, outputs, network_s = item
-            if writer is not None and res.frames == 0:
-                writer.video.fps = source.fps / opts.frame_stride  # a stream knows it once opened
-                writer.start_encoder(image.shape[1], image.shape[0])  # fork outside BLAS calls
-            t2 = time.perf_counter()
-            dets, reid = detector.decode(outputs, lb, image.shape[:2])
-            t3 = time.perf_counter()
-            tracked = tracker.update(dets, reid, image.shape[:2])
-            t4 = time.perf_counter()
-            for k, v in zip(("decode", "preprocess", "network", "decode_heads", "association"),
-                            (decode_s, preprocess_s, network_s, t3 - t2, t4 - t3)):
-                totals[k] += v
-            for k, v in tracker.last_timings.items():
-                assoc[k] = assoc.get(k, 0.0) + v
-            m = len(tracked)
-            for col, val in zip(cols, (np.full(m, number), tracked.ids, tracked.boxes_xyxy, tracked.scores,
-                                       tracked.classes)):
-                col.append(val)
-            res.frames += 1
-            res.tracked_frames.append(number)
-            if writer is not None:
-                writer.inbox.put((image, tracked, number))
-            if sink is not None:
-                sink.frame(number, tracked)
-            if progress is not None:
-                progress(res.frames, time.perf_counter() - t_start)
+        with polled():   # a stop signal raises between frames, never inside a queue's lock
+            while True:
+                raise_if_stopped()
+                item = _get_polling(network.out)
+                if item is _END:
+                    break
+                if isinstance(item, FrameReadError):
+                    res.status, res.broke_at_frame, res.error = "partial", item.frame, str(item)
+                    continue
+                if isinstance(item, BaseException):
+                    raise item
+                number, image, (tensor, lb), decode_s, preprocess_s, outputs, network_s = item
+                if writer is not None and res.frames == 0:
+                    writer.video.fps = source.fps / opts.frame_stride  # a stream knows it once opened
+                    writer.start_encoder(image.shape[1], image.shape[0])  # fork outside BLAS calls
+                t2 = time.perf_counter()
+                dets, reid = detector.decode(outputs, lb, image.shape[:2])
+                t3 = time.perf_counter()
+                tracked = tracker.update(dets, reid, image.shape[:2])
+                t4 = time.perf_counter()
+                for k, v in zip(("decode", "preprocess", "network", "decode_heads", "association"),
+                                (decode_s, preprocess_s, network_s, t3 - t2, t4 - t3)):
+                    totals[k] += v
+                for k, v in tracker.last_timings.items():
+                    assoc[k] = assoc.get(k, 0.0) + v
+                m = len(tracked)
+                for col, val in zip(cols, (np.full(m, number), tracked.ids, tracked.boxes_xyxy, tracked.scores,
+                                           tracked.classes)):
+                    col.append(val)
+                res.frames += 1
+                res.tracked_frames.append(number)
+                if writer is not None:
+                    _put_polling(writer.inbox, (image, tracked, number))
+                if sink is not None:
+                    sink.frame(number, tracked)
+                if progress is not None:
+                    progress(res.frames, time.perf_counter() - t_start)
         if res.frames == 0:
             raise AmotError(res.error or f"{source.location}: no frame could be read")
     except BaseException as exc:

@@ -10,6 +10,14 @@ written for Ctrl-C runs for all of them. The exit status is then ``128 + signal 
 
 The first signal raises; further ones during the clean stop are recorded and ignored, so a
 second Ctrl-C cannot cut a clean-up in half (SIGKILL still ends the process at once).
+
+Inside :func:`polled` (the per-frame loop of ``track_sequence``) the handler only records the
+signal, and the loop raises it from :func:`raise_if_stopped` between frames, waiting on its
+queues with short timeouts. An exception raised by a signal handler lands at whatever bytecode
+the main thread is running, and in one spot it leaks a lock: inside ``Condition.__enter__``,
+after the lock is taken and before the ``with`` block that would release it (CPython bpo-29988).
+A frame loop that hands items through ``queue.Queue`` is in such spots often; a queue whose lock
+leaked blocks the next ``put`` for ever, so the clean stop itself would hang.
 """
 from __future__ import annotations
 
@@ -24,6 +32,7 @@ SIGNALS: tuple[signal.Signals, ...] = tuple(
 
 _received: list[int] = []
 _active: list[bool] = []  # non-empty inside stop_on_signals()
+_polled: list[bool] = []  # non-empty inside polled(): the handler records, the code raises
 
 
 class Stopped(KeyboardInterrupt):
@@ -58,8 +67,26 @@ def signal_name(default_signum: int = signal.SIGINT) -> str:
 
 def _handler(signum: int, frame: FrameType | None) -> None:
     _received.append(signum)
-    if len(_received) == 1:
+    if len(_received) == 1 and not _polled:
         raise Stopped(signum)
+
+
+@contextmanager
+def polled() -> Iterator[None]:
+    """Within the block a stop signal is only recorded: the block must call
+    :func:`raise_if_stopped` often (every blocking wait in it has a short timeout). A signal
+    recorded before the block, or left unraised at its normal end, raises on entry / exit.
+    Outside the main thread (where no handler runs) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    raise_if_stopped()
+    _polled.append(True)
+    try:
+        yield
+    finally:
+        _polled.pop()
+    raise_if_stopped()
 
 
 @contextmanager

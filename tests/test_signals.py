@@ -86,3 +86,41 @@ def test_signal_mid_batch_is_clean_then_resume(batch: Path, tmp_path: Path, sign
     names = {s["name"]: s["status"] for s in json.loads((out / "summary.json").read_text())["sequences"]}
     assert names == {"a-short": "ok", "b-long": "ok"}
     assert (out / "b-long.txt").is_file() and (out / "b-long.mp4").is_file()
+
+
+def test_a_signal_raises_at_once_outside_polled_and_between_frames_inside() -> None:
+    """Outside :func:`polled` the first SIGTERM raises where the main thread is; inside, it is
+    recorded and raised by ``raise_if_stopped`` (never inside a queue's lock); a second signal
+    is recorded and ignored; the previous handler comes back afterwards."""
+    from amot_cli import signals
+
+    before = signal.getsignal(signal.SIGTERM)
+    with signals.stop_on_signals():
+        with pytest.raises(signals.Stopped) as info:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)   # the handler raises before this returns
+        assert info.value.signum == signal.SIGTERM and signals.exit_code() == 143
+    assert signal.getsignal(signal.SIGTERM) is before
+    with signals.stop_on_signals():
+        with pytest.raises(signals.Stopped):
+            with signals.polled():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)   # handled, only recorded
+                assert signals.received() == signal.SIGTERM
+                os.kill(os.getpid(), signal.SIGINT)   # a second one: recorded, ignored
+                time.sleep(0.05)
+                with pytest.raises(signals.Stopped) as info:
+                    signals.raise_if_stopped()
+                assert info.value.signum == signal.SIGTERM
+        with pytest.raises(signals.Stopped):   # a block entered after a signal raises at once
+            with signals.polled():
+                raise AssertionError("not reached")
+    with signals.stop_on_signals():
+        entered_after = []
+        with pytest.raises(signals.Stopped):   # one left unraised inside raises at the block's end
+            with signals.polled():
+                os.kill(os.getpid(), signal.SIGHUP)
+                time.sleep(0.05)
+            entered_after.append(True)
+        assert entered_after == [] and signals.exit_code() == 129
+    assert signal.getsignal(signal.SIGTERM) is before
