@@ -120,7 +120,7 @@ class _Reader(threading.Thread):
         self.out: queue.Queue = queue.Queue(maxsize=source.read_ahead)
 
     def _put(self, item: object) -> bool:
-        return _put_until_stopped(self.out, item, self.stop)
+        return _put_until(self.out, item, self.stop.is_set)
 
     def run(self) -> None:
         yield_to_network()   # before frames() opens the decoder: its threads inherit the priority
@@ -155,7 +155,7 @@ class _Network(threading.Thread):
         self.out: queue.Queue = queue.Queue(maxsize=1)   # one frame ahead: overlap, little latency
 
     def _put(self, item: object) -> bool:
-        return _put_until_stopped(self.out, item, self.stop)
+        return _put_until(self.out, item, self.stop.is_set)
 
     def run(self) -> None:
         while not self.stop.is_set():
@@ -185,24 +185,16 @@ def _get_polling(q: queue.Queue) -> object:
             raise_if_stopped()
 
 
-def _put_polling(q: queue.Queue, item: object) -> None:
-    """``q.put(item)`` for the main thread inside :func:`~amot_cli.signals.polled`."""
+def _put_until(q: queue.Queue, item: object, give_up: Callable[[], object]) -> bool:
+    """``q.put(item)`` in :data:`POLL_S` slices; False once ``give_up()`` is true (a worker
+    thread: its stop event is set), which may also raise (the main thread: a stop signal)."""
     while True:
         try:
             q.put(item, timeout=POLL_S)
-            return
-        except queue.Full:
-            raise_if_stopped()
-
-
-def _put_until_stopped(q: queue.Queue, item: object, stop: threading.Event) -> bool:
-    while not stop.is_set():
-        try:
-            q.put(item, timeout=0.1)
             return True
         except queue.Full:
-            continue
-    return False
+            if give_up():
+                return False
 
 
 class _Writer(threading.Thread):
@@ -363,7 +355,7 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
                 res.frames += 1
                 res.tracked_frames.append(number)
                 if writer is not None:
-                    _put_polling(writer.inbox, (image, tracked, number))
+                    _put_until(writer.inbox, (image, tracked, number), raise_if_stopped)
                 if sink is not None:
                     sink.frame(number, tracked)
                 if progress is not None:
