@@ -11,6 +11,9 @@ Rows (exact configs; ``preset`` = ``TrackerConfig.preset``):
 * +AMC +MTC (AMOT)   ``preset("amot")``
 * AMC forward / backward only: ``preset("amot", mtc=False, amc_direction=...)``; "both" is +AMC
   (the paper's direction table is without MTC: its "both" row equals its +AMC row).
+* AMOT / baseline, one pool: ``per_class=False``, FairMOT's class-agnostic association (a track
+  keeps the class of the detection that started it) instead of the released AMOT code's
+  per-class association (``TrackerConfig`` lists this and the other differences from FairMOT).
 
 Writes benchmarks/results/ablation.json and ablation.md.
 """
@@ -40,6 +43,8 @@ def specs(args: argparse.Namespace) -> list[TrackerSpec]:
         TrackerSpec("amot", P("amot"), label="+AMC +MTC (AMOT)"),
         TrackerSpec("amc_forward", P("amot", mtc=False, amc_direction="forward"), label="AMC forward only"),
         TrackerSpec("amc_backward", P("amot", mtc=False, amc_direction="backward"), label="AMC backward only"),
+        TrackerSpec("amot_one_pool", P("amot", per_class=False), label="AMOT, one pool"),
+        TrackerSpec("baseline_one_pool", P("baseline", per_class=False), label="baseline, one pool"),
     ]
 
 
@@ -51,6 +56,9 @@ def tables() -> list[Table]:
         *common.split_tables("AMC direction (without MTC, as in the paper)",
                              [("none (baseline)", "baseline"), ("forward only", "amc_forward"),
                               ("backward only", "amc_backward"), ("both (+AMC)", "amc")]),
+        *common.split_tables("Association per class (released AMOT code) or in one pool (FairMOT)",
+                             [("AMOT, per class", "amot"), ("AMOT, one pool", "amot_one_pool"),
+                              ("baseline, per class", "baseline"), ("baseline, one pool", "baseline_one_pool")]),
     ]
 
 
@@ -58,6 +66,8 @@ NOTES = [
     "baseline = `preset(\"baseline\")` (FairMOT Kalman gate on C_App, no AMC/MTC); +AMC = "
     "`preset(\"amot\", mtc=False)` (gate off, as in AMOT); +MTC = `preset(\"baseline\", mtc=True)`; "
     "AMOT = `preset(\"amot\")`. Direction rows are `preset(\"amot\", mtc=False, amc_direction=...)`.",
+    "One pool = `per_class=False`: every class in one association (FairMOT's tracker); a track "
+    "keeps the class of the detection that started it, and the evaluation is per class.",
 ]
 
 
