@@ -27,7 +27,7 @@ from amot_cli.io.frame_sink import FrameSink
 from amot_cli.io.mot_text import MotTable, write_mot, write_visdrone
 from amot_cli.io.sources import FrameReadError, FrameSource
 from amot_cli.io.video_writer import H264Writer
-from amot_cli.signals import polled, raise_if_stopped, signal_name
+from amot_cli.signals import POLL_S, polled, raise_if_stopped, signal_name
 from amot_cli.tracking.config import TrackerConfig
 from amot_cli.tracking.tracker import Tracker
 
@@ -35,8 +35,6 @@ STAGES = ("decode", "preprocess", "network", "decode_heads", "association", "dra
 _END = object()
 #: niceness added to the decode and encode threads (and the ffmpeg encoder they start), Linux only
 BACKGROUND_NICENESS = 5
-#: seconds the main thread waits on a queue between checks for a stop signal
-POLL_S = 0.1
 #: seconds without an encoded frame after which a finishing video writer gives up
 ENCODER_STALL_S = 60.0
 

@@ -30,6 +30,9 @@ from types import FrameType
 SIGNALS: tuple[signal.Signals, ...] = tuple(
     s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
 
+#: seconds between two checks for a recorded stop signal where code waits inside :func:`polled`
+POLL_S = 0.1
+
 _received: list[int] = []
 _active: list[bool] = []  # non-empty inside stop_on_signals()
 _polled: list[bool] = []  # non-empty inside polled(): the handler records, the code raises

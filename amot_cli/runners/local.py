@@ -20,7 +20,7 @@ from amot_cli.io.sources import FrameSource
 from amot_cli.pipeline import SequenceResult, TrackOptions
 from amot_cli.progress import ProgressLine
 from amot_cli.runners import BatchJob, DoneFn, frames_to_track, track_one
-from amot_cli.signals import stop_on_signals, worker_init
+from amot_cli.signals import POLL_S, polled, raise_if_stopped, stop_on_signals, worker_init
 from amot_cli.tracking.config import TrackerConfig
 
 if TYPE_CHECKING:
@@ -81,16 +81,22 @@ class LocalRunner:
         futures = {pool.submit(_pool_task, job.spec, job.config.to_dict(), s, str(job.out_dir), job.opts): s
                    for s in todo}
         reported: set[cf.Future] = set()
+        pending = set(futures)
         try:
-            for fut in cf.as_completed(futures):
-                reported.add(fut)
-                try:
-                    res, reason = fut.result()
-                except BrokenProcessPool as exc:  # a worker killed (OOM, signal): each
-                    res, reason = None, f"worker process died ({exc})"  # unfinished source fails
-                done(futures[fut], res, reason, {})
-                if res is not None and res.status == "stopped":
-                    raise KeyboardInterrupt
+            # a stop signal raises between two waits, not inside the futures' locks (signals.polled)
+            with polled():
+                while pending:
+                    raise_if_stopped()
+                    finished, pending = cf.wait(pending, timeout=POLL_S, return_when=cf.FIRST_COMPLETED)
+                    for fut in finished:
+                        reported.add(fut)
+                        try:
+                            res, reason = fut.result()
+                        except BrokenProcessPool as exc:  # a worker killed (OOM, signal): each
+                            res, reason = None, f"worker process died ({exc})"  # unfinished source fails
+                        done(futures[fut], res, reason, {})
+                        if res is not None and res.status == "stopped":
+                            raise KeyboardInterrupt
             return False
         except KeyboardInterrupt:
             for fut in futures:
