@@ -159,3 +159,18 @@ def test_a_stalled_encoder_cannot_hang_the_stop_path(tmp_path: Path, monkeypatch
     assert time.monotonic() - t0 < 15
     assert not writer.is_alive() and proc.poll() is not None
     assert list(tmp_path.iterdir()) == []
+
+
+def test_close_gives_up_on_an_encoder_that_stops_writing_without_exiting(tmp_path: Path, monkeypatch) -> None:
+    from amot_cli.io import video_writer
+
+    monkeypatch.setattr(video_writer, "CLOSE_STALL_S", 1.0)
+    monkeypatch.setattr(H264Writer, "command", lambda self, w, h: ["sh", "-c", "cat > /dev/null; exec sleep 600"])
+    writer = H264Writer(tmp_path / "clip.mp4", 25.0)
+    writer.write(np.zeros((48, 64, 3), np.uint8))
+    proc = writer._proc
+    t0 = time.monotonic()
+    with pytest.raises(AmotError, match="clip.mp4: ffmpeg stopped writing for 1 s without finishing"):
+        writer.close()
+    assert time.monotonic() - t0 < 10
+    assert proc.poll() is not None and list(tmp_path.iterdir()) == []

@@ -20,6 +20,7 @@ from __future__ import annotations
 import os
 import subprocess
 import tempfile
+import time
 import weakref
 from fractions import Fraction
 from pathlib import Path
@@ -33,8 +34,9 @@ from amot_cli.errors import AmotError
 #: libx264 presets offered by ``amot track --x264-preset`` (fastest first)
 X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium")
 
-#: seconds :meth:`H264Writer.close` waits for ffmpeg to flush its last frames before giving up
-CLOSE_TIMEOUT_S = 120.0
+#: seconds :meth:`H264Writer.close` waits for a finishing ffmpeg that no longer writes its file
+#: (the +faststart pass rewrites a long video once, so the wait itself is not bounded)
+CLOSE_STALL_S = 60.0
 
 
 def _discard(proc: subprocess.Popen, log: IO[bytes], tmp: Path) -> None:
@@ -149,10 +151,7 @@ class H264Writer:
                 proc.stdin.close()   # type: ignore[union-attr]
             except OSError:
                 pass   # ffmpeg is gone: its exit status below says why
-            try:
-                rc = proc.wait(timeout=CLOSE_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                raise AmotError(f"{self.path.name}: ffmpeg did not finish within {CLOSE_TIMEOUT_S:.0f} s") from None
+            rc = self._wait_for_exit(proc)
             if rc != 0:
                 raise AmotError(f"{self.path.name}: ffmpeg failed (exit {rc}): {_first_error(log)}")
             os.replace(self.tmp, self.path)
@@ -163,6 +162,25 @@ class H264Writer:
         if self._cleanup is not None:
             self._cleanup.detach()
         log.close()
+
+    def _wait_for_exit(self, proc: subprocess.Popen) -> int:
+        """ffmpeg's exit status once it has finished the file; an AmotError if it stops
+        writing the file for :data:`CLOSE_STALL_S` without exiting."""
+        seen, since = None, time.monotonic()
+        while True:
+            try:
+                return proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                try:
+                    st = self.tmp.stat()
+                    now: tuple[int, int] | None = (st.st_size, st.st_mtime_ns)
+                except OSError:
+                    now = None
+                if now != seen:
+                    seen, since = now, time.monotonic()
+                elif time.monotonic() - since > CLOSE_STALL_S:
+                    raise AmotError(f"{self.path.name}: ffmpeg stopped writing for "
+                                    f"{CLOSE_STALL_S:.0f} s without finishing") from None
 
     def abort(self) -> None:
         """Stop writing and delete the partial file (from any thread: a write blocked on the
