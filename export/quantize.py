@@ -32,6 +32,8 @@ from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, 
 from amot_cli.detect.model_meta import ModelMeta
 from amot_cli.detect.preprocess import preprocess
 from amot_cli.errors import AmotError
+from export.fuse_heads import NOTE as FUSED_NOTE
+from export.fuse_heads import fuse_sibling_convs
 from export.onnx_export import INPUT_NAME, save_atomic, set_metadata
 
 # Outputs kept float by default, per head family: the class scores decide which detections
@@ -238,10 +240,12 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                                            "WeightSymmetric": True})
         q_model = onnx.load_model(str(q_path))
         check_scales(q_model)
+    fused = fuse_sibling_convs(q_model)   # the float head convs read one map: one pass over it
     note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}"
             f"{', 7-bit weights (reduce_range)' if reduce_range else ''}, "
             f"{len(calib_images)} calibration frames at {hw[0]}x{hw[1]}"
-            + (f", {'/'.join(fp32_heads)} heads kept float" if fp32_heads else "") + ")")
+            + (f", {'/'.join(fp32_heads)} heads kept float" if fp32_heads else "")
+            + (f", {FUSED_NOTE}" if fused else "") + ")")
     props["amot.source"] = f"{meta.source}; {note}" if meta.source else note
     set_metadata(q_model, props)
     save_atomic(q_model, out_path)
