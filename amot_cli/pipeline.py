@@ -346,14 +346,14 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
                     totals[k] += v
                 for k, v in tracker.last_timings.items():
                     assoc[k] = assoc.get(k, 0.0) + v
+                if writer is not None:   # the one stop point of a frame: before it counts anywhere
+                    _put_until(writer.inbox, (image, tracked, number), raise_if_stopped)
                 m = len(tracked)
                 for col, val in zip(cols, (np.full(m, number), tracked.ids, tracked.boxes_xyxy, tracked.scores,
                                            tracked.classes)):
                     col.append(val)
                 res.frames += 1
                 res.tracked_frames.append(number)
-                if writer is not None:
-                    _put_until(writer.inbox, (image, tracked, number), raise_if_stopped)
                 if sink is not None:
                     sink.frame(number, tracked)
                 if progress is not None:
@@ -368,7 +368,9 @@ def track_sequence(source: FrameSource, detector: OnnxDetector, config: TrackerC
             raise
         # a stream ends when the user stops it: keep what was tracked, finish the video
         res.status, res.error = "stopped", f"stopped by {signal_name()}"
-        n = min(len(c) for c in cols)  # the signal may have come between two appends
+        # without amot's handler (the Python API), Python's own KeyboardInterrupt may have come
+        # between two appends
+        n = min(len(c) for c in cols)
         cols = tuple(c[:n] for c in cols)  # type: ignore[assignment]
     finally:
         stop.set()

@@ -8,12 +8,14 @@ temporary name in the target folder and renamed on :meth:`H264Writer.close`; :me
 Why the process is started here and not by ``imageio_ffmpeg.write_frames``: that generator
 starts ffmpeg with ``preexec_fn=os.setpgrp`` (to keep a terminal's Ctrl-C away from the
 encoder). A ``preexec_fn`` runs Python in the forked child before ``exec``, which can deadlock
-in a process whose other threads hold locks at the fork (imageio-ffmpeg issue #58): the child
-never becomes ffmpeg, the first frame fills the pipe and the tracker hangs, ignoring even its
-own stop signal (seen once in CI, with onnxruntime busy in the network thread). Here
+in a process whose other threads hold locks at the fork (imageio-ffmpeg issue #58; the Python
+docs warn of it too): the child never becomes ffmpeg, the first frame fills the pipe and the
+tracker hangs, stop signal included (the likely cause of a stream test that hung once in CI
+while onnxruntime ran in the network thread; not reproduced here). Here
 ``start_new_session=True`` does the same job (a new session is a new process group) inside
-CPython's fork-exec code, with no Python in the child, so ``subprocess`` may use ``vfork``.
-Only the executable comes from imageio-ffmpeg.
+CPython's fork-exec code, with no Python in the child, so ``subprocess`` may use ``vfork``; on
+Windows ``CREATE_NEW_PROCESS_GROUP`` keeps the console's Ctrl-C away instead. Only the
+executable comes from imageio-ffmpeg.
 """
 from __future__ import annotations
 
@@ -106,7 +108,8 @@ class H264Writer:
         self._log = tempfile.TemporaryFile()
         try:
             self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                          stderr=self._log, start_new_session=True)
+                                          stderr=self._log, start_new_session=True,
+                                          creationflags=getattr(subprocess, "CREATE_NEW_PROCESS_GROUP", 0))
         except OSError as exc:
             self._log.close()
             raise AmotError(f"{self.path.name}: cannot start ffmpeg: {exc.strerror or exc}") from None
