@@ -124,3 +124,17 @@ def test_a_signal_raises_at_once_outside_polled_and_between_frames_inside() -> N
             entered_after.append(True)
         assert entered_after == [] and signals.exit_code() == 129
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_stops_between_queue_hand_offs_never_leak_a_queue_lock() -> None:
+    """1500 SIGHUPs at about 1 ms against the pipeline's queue helpers inside ``polled``: every
+    stop raises from ``raise_if_stopped``, no queue lock stays held, no "release unlocked lock".
+    (``python tests/signal_harness.py --raw 20000`` shows the hazard without ``polled``: there a
+    few stops in a thousand land inside ``Condition.__enter__``/``__exit__`` and leak the lock.)"""
+    proc = subprocess.run([sys.executable, str(REPO / "tests" / "signal_harness.py"), "1500"],
+                          capture_output=True, text=True, timeout=120, env=amot_env())
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["stops"] >= 750, result   # the signals did arrive inside the loop
+    assert result["leaks"] == 0 and result["runtime_errors"] == 0, result
+    assert set(result["raised_in"]) == {"raise_if_stopped"}, result
