@@ -14,8 +14,9 @@ second Ctrl-C cannot cut a clean-up in half (SIGKILL still ends the process at o
 Inside :func:`polled` (the per-frame loop of ``track_sequence``) the handler only records the
 signal, and the loop raises it from :func:`raise_if_stopped` between frames, waiting on its
 queues with short timeouts. An exception raised by a signal handler lands at whatever bytecode
-the main thread is running, and in one spot it leaks a lock: inside ``Condition.__enter__``,
-after the lock is taken and before the ``with`` block that would release it (CPython bpo-29988).
+the main thread is running, and in a few spots it leaks a lock: in ``Condition.__enter__``
+after the lock is taken, or at the start of ``Condition.__exit__`` before it is released
+(CPython bpo-29988; the harness below finds both).
 A frame loop that hands items through ``queue.Queue`` is in such spots often; a queue whose lock
 leaked blocks the next ``put`` for ever, so the clean stop itself would hang. Measured with
 ``tests/signal_harness.py --raw 20000`` (SIGHUP every ~1 ms against the pipeline's queue
