@@ -11,7 +11,8 @@ real frames, network time x0.97 (``benchmarks/net_latency.py``, 150 frames inter
 
 The ``hm`` bias (:data:`export.calibrate_hm.HM_BIAS`) is not folded into the fused conv: it is
 added after the Split (reshaped to (1, C, 1, 1); onnxruntime folds the reshape of a constant),
-so ``export.calibrate_hm`` still finds and shifts its one value per class.
+so ``export.calibrate_hm`` still finds and shifts its one value per class. A fused file is for
+running; ``amot train --init`` reads the float export (``model.onnx``), which stays unfused.
 
 Written here rather than taken from a library: onnxruntime's graph optimizations (on in the
 measurement above) do not merge sibling convs, and the export extra does not otherwise need an
