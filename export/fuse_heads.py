@@ -111,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         model = onnx.load_model(str(args.src))
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same one-line error
-        print(f"fuse_heads: error: {args.src}: not a readable ONNX file ({str(exc).splitlines()[0][:200]})",
-              file=sys.stderr)
+        why = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        print(f"fuse_heads: error: {args.src}: not a readable ONNX file ({why})", file=sys.stderr)
         return 1
     n = fuse_sibling_convs(model)
     source = {p.key: p.value for p in model.metadata_props}.get("amot.source")
