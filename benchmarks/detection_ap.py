@@ -76,13 +76,21 @@ def size_bins(gt_xyxy, ratio: float) -> np.ndarray:
     return np.searchsorted(SIZE_EDGES_PX, side_px, side="right")
 
 
+def matchings(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult
+              ) -> dict[str, tuple[Counter, np.ndarray]]:
+    """``match_at_threshold`` above ``HIGH`` ("high") and above ``LOW`` ("low"): one matching per
+    threshold per frame, shared by the recall table and the size table."""
+    return {name: match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+                                     min_score=min_score) for name, min_score in (("high", HIGH), ("low", LOW))}
+
+
 def size_bin_counts(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult, gt_bins) -> Counter:
     """One frame's per-size-bin matches: counts keyed (class id, bin, "high" | "low", "tp" | "gt")
     of the non-difficult objects and of those matched by ``match_at_threshold`` above ``HIGH``
     and above ``LOW`` (one matching per threshold, the recall table's; then binned).
     Arrays as ``outcomes_at_threshold``'s; gt_bins (M,) int from ``size_bins``."""
-    found = {name: match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
-                                      min_score=min_score)[1] for name, min_score in (("high", HIGH), ("low", LOW))}
+    found = {name: m[1] for name, m in
+             matchings(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult).items()}
     return binned_recall_counts(found, gt_classes, gt_difficult, gt_bins)
 
 
@@ -222,8 +230,7 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         acc.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc75.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc_visible.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
-        at = {name: match_at_threshold(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden, min_score=t)
-              for name, t in (("high", HIGH), ("low", LOW))}   # one matching per threshold for both tables
+        at = matchings(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         causes.update(at["high"][0])
         by_size.update(binned_recall_counts({name: m[1] for name, m in at.items()}, f.classes[g], hidden,
                                             size_bins(gt_xyxy, lb.ratio)))
