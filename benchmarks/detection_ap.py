@@ -22,7 +22,11 @@ and HOTA's DetA does.
 
 The first table's "visible" rows repeat the AP50 with every object less than 75 % visible
 counted as difficult too (``VISIBLE``), which separates what occluders and the image border
-cost from what the look of an unhidden object costs.
+cost from what the look of an unhidden object costs. Its "objects >= 8 px" rows leave out the
+objects under ``MIN_SIZE_PX`` (sqrt(w h) in network-input px, below) by COCO's size-range rule:
+they count as difficult, and an unmatched detection under that size counts neither way. Its
+"sharp frames" / "blurred frames" rows split the frames by whether the renderer motion-blurred
+them (``SynthFrame.motion_blur_px``), each subset with its own AP.
 
 A third table gives the recall by object size: each object's size is sqrt(w * h) of its box
 in **network-input pixels** (after the letterbox; one stride-4 cell is 4 of them), binned by
@@ -66,14 +70,20 @@ MISS_CAUSES = ("score below", "other class", "misplaced box", "no box")   # the 
 CLASS_DOUBT = "score below, another class higher"   # of the "score below" misses, see outcomes_at_threshold
 LOW = 0.05        # the decoder's min_score in this benchmark
 SIZE_EDGES_PX = (4.0, 6.0, 7.0, 8.0, 10.0, 12.0, 16.0, 24.0, 32.0, 48.0)   # sqrt(w h) bins in network-input px
+MIN_SIZE_PX = 8.0   # the "objects >= 8 px" AP row: two stride-4 cells, in network-input px
+
+
+def input_side_px(xyxy, ratio: float) -> np.ndarray:
+    """(M,) sqrt(w h) of each box in network-input pixels. xyxy (M, 4) original-image px;
+    ratio: the letterbox's input px per image px."""
+    b = np.asarray(xyxy, np.float64).reshape(-1, 4)
+    return np.sqrt(np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)) * ratio
 
 
 def size_bins(gt_xyxy, ratio: float) -> np.ndarray:
     """(M,) bin index 0..len(SIZE_EDGES_PX) of each object's sqrt(w h) in network-input pixels.
     gt_xyxy (M, 4) original-image px; ratio: the letterbox's input px per image px."""
-    wh = np.asarray(gt_xyxy, np.float64).reshape(-1, 4)
-    side_px = np.sqrt(np.clip(wh[:, 2] - wh[:, 0], 0, None) * np.clip(wh[:, 3] - wh[:, 1], 0, None)) * ratio
-    return np.searchsorted(SIZE_EDGES_PX, side_px, side="right")
+    return np.searchsorted(SIZE_EDGES_PX, input_side_px(gt_xyxy, ratio), side="right")
 
 
 def matchings(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult
@@ -218,6 +228,9 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     det = OnnxDetector(model, threads=threads, input_hw=input_hw, min_score=LOW)
     acc, acc_visible, causes, by_size = APAccumulator(), APAccumulator(), Counter(), Counter()
     acc75 = APAccumulator(iou_threshold=0.75)
+    acc_min_size = APAccumulator()
+    acc_by_blur = {"sharp": APAccumulator(), "blurred": APAccumulator()}
+    frames_by_blur: Counter = Counter()
     net_ms = []
     for image, f, min_vis, _ in frames:
         tensor, lb = det.preprocess(image)
@@ -230,6 +243,12 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         acc.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc75.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         acc_visible.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], (f.visibility < VISIBLE)[g])
+        acc_min_size.add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g],
+                         hidden | (input_side_px(gt_xyxy, lb.ratio) < MIN_SIZE_PX),
+                         det_ignored=input_side_px(box, lb.ratio) < MIN_SIZE_PX)
+        blur = "blurred" if f.motion_blur_px > 0 else "sharp"
+        acc_by_blur[blur].add(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
+        frames_by_blur[blur] += 1
         at = matchings(box, d.scores[k], d.classes[k], gt_xyxy, f.classes[g], hidden)
         causes.update(at["high"][0])
         by_size.update(binned_recall_counts({name: m[1] for name, m in at.items()}, f.classes[g], hidden,
@@ -249,6 +268,9 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
             "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_visible_by_class.items())},
             "ap50_visible_vehicles_mean": round(float(np.mean(veh_visible)), 4) if veh_visible else None,
             "ap75": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc75.result().items())},
+            f"ap50_objects_min_{MIN_SIZE_PX:g}px": named_ap(acc_min_size),
+            "ap50_by_motion_blur": {name: {"frames": frames_by_blur[name], "ap50": named_ap(a)}
+                                    for name, a in acc_by_blur.items()},
             "mean_iou_tp_above_high": {VISDRONE_NAME[c]: round(v, 4) for c in sorted(ap_by_class)
                                        if (v := acc.mean_iou_above(c, HIGH)) is not None},
             "net_ms_median": round(float(np.median(net_ms[3:] or net_ms)), 2), "frames": len(net_ms),
@@ -259,6 +281,10 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
                 "recall_above_low": round(by_size[(c, b, "low", "tp")] / max(by_size[(c, b, "low", "gt")], 1), 4)}
                 for b, label in enumerate(size_bin_labels()) if by_size[(c, b, "high", "gt")]}
                 for c in sorted({c for c, *_ in by_size})}}
+
+
+def named_ap(acc: APAccumulator) -> dict[str, float]:
+    return {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
 
 
 def main() -> int:
@@ -296,10 +322,16 @@ def main() -> int:
         lines.append(f"| {label[r['model']]}, objects >= {VISIBLE:.0%} visible | | "
                      + " | ".join(f"{r['ap50_visible'].get(c, float('nan')):.3f}" for c in classes)
                      + f" | {r['ap50_visible_vehicles_mean']:.3f} | |")
-    for key, what in (("ap75", "AP75"), ("mean_iou_tp_above_high", f"mean IoU of the AP50 hits above {HIGH}")):
+    for key, what in (("ap75", "AP75"), ("mean_iou_tp_above_high", f"mean IoU of the AP50 hits above {HIGH}"),
+                      (f"ap50_objects_min_{MIN_SIZE_PX:g}px", f"objects >= {MIN_SIZE_PX:g} px (COCO's size-range rule)")):
         for r in rows:
             lines.append(f"| {label[r['model']]}, {what} | | "
                          + " | ".join(f"{r[key].get(c, float('nan')):.3f}" for c in classes) + " | | |")
+    for r in rows:
+        for name, v in r["ap50_by_motion_blur"].items():
+            if v["frames"]:
+                lines.append(f"| {label[r['model']]}, {name} frames ({v['frames']}) | | "
+                             + " | ".join(f"{v['ap50'].get(c, float('nan')):.3f}" for c in classes) + " | | |")
     lines.append("| distinct objects | | " + " | ".join(str(result["distinct_objects"].get(c, 0)) for c in classes)
                  + " | | |")
     lines += ["", f"Detections above {HIGH} (what the tracker starts and matches tracks with): recall, "

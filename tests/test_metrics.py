@@ -277,6 +277,48 @@ def test_ap75_and_the_mean_iou_of_the_hits_hand_checked() -> None:
     assert ap75.mean_iou_above(car, 0.0) == pytest.approx(1.0)
 
 
+def test_ap_over_a_size_range_ignores_what_is_outside_it_hand_checked() -> None:
+    """COCO's size-range rule: objects outside the range are difficult, and an unmatched
+    detection outside it counts neither way; a matched one still takes its object."""
+    from amot_cli.metrics.detection import APAccumulator
+
+    ped = 1
+    gt = np.array([[0, 0, 10, 20], [100, 0, 104, 8]], float)      # A: large, B: small (left out)
+    dets = np.array([
+        [300, 0, 303, 6],      # 0.9: background, small -> ignored (a false positive without the rule)
+        [100, 0, 104, 8],      # 0.8: on the small object B -> ignored (its object is difficult)
+        [400, 0, 410, 20],     # 0.7: background, large -> a false positive
+        [0, 0, 10, 20],        # 0.6: object A -> a hit
+    ], float)
+    scores, cls = np.array([0.9, 0.8, 0.7, 0.6]), np.array([ped] * 4)
+    small_det = np.array([True, True, False, False])
+    plain, ranged = APAccumulator(), APAccumulator()
+    plain.add(dets, scores, cls, gt, [ped, ped], [False, False])
+    ranged.add(dets, scores, cls, gt, [ped, ped], [False, True], det_ignored=small_det)
+    # plain: hits at ranks 2 and 4 of 2 objects -> 0.5 x 1/2 + 0.5 x 2/4 = 0.5
+    assert plain.result() == {ped: pytest.approx(0.5)}
+    # ranged: one counted object, found at rank 2 of the counted detections -> precision 1/2
+    assert ranged.result() == {ped: pytest.approx(0.5)}
+    assert ranged.counts_above(ped, 0.0) == (1, 1, 1)
+    # without the large background box the range's AP is 1 (the small boxes do not count)
+    ranged = APAccumulator()
+    keep = [0, 1, 3]
+    ranged.add(dets[keep], scores[keep], cls[keep], gt, [ped, ped], [False, True], det_ignored=small_det[keep])
+    assert ranged.result() == {ped: pytest.approx(1.0)}
+    assert ranged.counts_above(ped, 0.0) == (1, 0, 1)
+    # an image without objects: its small boxes are ignored, its large ones false positives
+    empty = APAccumulator()
+    empty.add(dets[:3], scores[:3], cls[:3], np.zeros((0, 4)), [], [], det_ignored=small_det[:3])
+    assert empty.counts_above(ped, 0.0) == (0, 1, 0)
+
+
+def test_input_side_px_is_sqrt_wh_times_the_letterbox_ratio() -> None:
+    from benchmarks.detection_ap import input_side_px
+
+    boxes = np.array([[0, 0, 8, 32], [10, 10, 10, 30], [5, 5, 1, 1]], float)   # 16 x 0.5; 0 wide; inverted
+    assert input_side_px(boxes, 0.5).tolist() == [8.0, 0.0, 0.0]
+
+
 def test_recall_by_size_bins_hand_checked() -> None:
     from benchmarks.detection_ap import SIZE_EDGES_PX, size_bin_counts, size_bin_labels, size_bins
 

@@ -5,6 +5,7 @@ import hashlib
 import subprocess
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -85,6 +86,23 @@ def test_presets_scale_the_difficulty() -> None:
     scene = SyntheticScene(hard_cfg, 4)
     nearest = np.argmin(np.linalg.norm(scene.traffic.colour[:, None] - PALETTE_BGR[None], axis=2), axis=1)
     assert len(np.unique(nearest)) == hard_cfg.num_body_colours == 2  # look-alikes: told apart by markings
+
+
+def test_frames_say_whether_they_are_motion_blurred() -> None:
+    """``motion_blur_px`` records the renderer's blur: its kernel length in the preset's range,
+    0 on sharp frames; about ``blur_prob`` of ``hard``'s frames are blurred."""
+    hard = get_preset("hard")
+    lengths = [f.motion_blur_px for f in iter_sequence(hard, 5, 60, size=SMALL)]
+    assert all(k == 0 or (5 <= k <= 11 and k % 2 == 1) for k in lengths)
+    assert 0.15 < np.mean(np.array(lengths) > 0) < 0.45      # blur_prob 0.3
+    assert SyntheticScene(hard, 3, size=SMALL).next_frame(render=False).motion_blur_px == 0
+    # the same draws with a 1-px kernel (no blur) and a 9-px one: only the pixels' sharpness differs
+    cfg = hard.with_overrides(blur_prob=1.0, noise_std=0.0)
+    one, nine = (SyntheticScene(cfg.with_overrides(blur_px=(k, k)), 6, size=SMALL).next_frame() for k in (1, 9))
+    assert (one.motion_blur_px, nine.motion_blur_px) == (1, 9)
+    sharpness = [cv2.Laplacian(cv2.cvtColor(f.image_bgr, cv2.COLOR_BGR2GRAY), cv2.CV_64F).var() for f in (one, nine)]
+    assert sharpness[1] < 0.5 * sharpness[0]
+    assert np.array_equal(one.boxes_xywh, nine.boxes_xywh)
 
 
 def test_objects_move_turn_and_stop() -> None:

@@ -7,6 +7,10 @@ mean IoU of the true positives above a score: how tight the boxes are, which AP5
 Used to validate detection models on synthetic ground truth. Ground-truth rows whose flag
 (conf column) is 0 are "difficult": a detection matched to one counts neither as a true nor
 a false positive, and they are not in the recall denominator (PASCAL VOC's rule).
+
+An AP over a size range (COCO's ``areaRng``) marks the objects outside the range difficult and
+passes ``det_ignored`` for the detections outside it: such a detection counts neither way when
+it matches no counted object, so the boxes put on the objects left out are not false positives.
 """
 from __future__ import annotations
 
@@ -47,9 +51,13 @@ class APAccumulator:
     _num_gt: dict[int, int] = field(default_factory=lambda: defaultdict(int))
     _iou: dict[int, list[float]] = field(default_factory=lambda: defaultdict(list))  # matched IoU, 0 if none
 
-    def add(self, det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult) -> None:
-        """One frame. det_*: (N, 4), (N,), (N,); gt_*: (M, 4), (M,), (M,) bool."""
+    def add(self, det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, gt_difficult,
+            det_ignored=None) -> None:
+        """One frame. det_*: (N, 4), (N,), (N,); gt_*: (M, 4), (M,), (M,) bool. det_ignored (N,)
+        bool or None: detections that are ignored, not false positives, when they match no object."""
         det_xyxy, gt_xyxy = np.asarray(det_xyxy).reshape(-1, 4), np.asarray(gt_xyxy).reshape(-1, 4)
+        unmatched = (np.zeros(len(det_xyxy), np.int64) if det_ignored is None
+                     else -np.asarray(det_ignored, bool).astype(np.int64))   # 0 false positive, -1 ignored
         for cls in np.union1d(np.unique(det_classes), np.unique(gt_classes)).tolist():
             d = np.flatnonzero(np.asarray(det_classes) == cls)
             g = np.flatnonzero(np.asarray(gt_classes) == cls)
@@ -61,7 +69,7 @@ class APAccumulator:
             for k, di in enumerate(d):
                 self._scores[cls].append(float(det_scores[di]))
                 if ious.shape[1] == 0:
-                    self._tp[cls].append(0)
+                    self._tp[cls].append(int(unmatched[di]))
                     self._iou[cls].append(0.0)
                     continue
                 cand = np.where(taken, -1.0, ious[k])
@@ -71,7 +79,7 @@ class APAccumulator:
                     self._tp[cls].append(-1 if difficult[j] else 1)
                     self._iou[cls].append(float(cand[j]))
                 else:
-                    self._tp[cls].append(0)
+                    self._tp[cls].append(int(unmatched[di]))
                     self._iou[cls].append(0.0)
 
     def counts_above(self, cls: int, min_score: float) -> tuple[int, int, int]:

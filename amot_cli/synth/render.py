@@ -92,8 +92,9 @@ def _draw_pedestrian(img, poly, colour, marking) -> None:
 
 
 def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[np.float64],
-               upright: NDArray[np.bool_], keep: NDArray[np.bool_]) -> NDArray[np.uint8]:
-    """Render the (H, W, 3) BGR frame for camera matrix ``m`` (2x3 world->image)."""
+               upright: NDArray[np.bool_], keep: NDArray[np.bool_]) -> tuple[NDArray[np.uint8], int]:
+    """Render the (H, W, 3) BGR frame for camera matrix ``m`` (2x3 world->image); also return
+    the motion blur's length in image px (0: a sharp frame)."""
     tr, rng = scene.traffic, scene.rng
     w, h = scene.size
     img = cv2.warpAffine(scene.ground, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
@@ -123,8 +124,11 @@ def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[n
     return _camera_effects(scene, img, rng)
 
 
-def _camera_effects(scene: "SyntheticScene", img: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:
+def _camera_effects(scene: "SyntheticScene", img: NDArray[np.uint8], rng: np.random.Generator
+                    ) -> tuple[NDArray[np.uint8], int]:
+    """Illumination, motion blur and noise; returns the image and the blur length in px (0: none)."""
     cfg = scene.cfg
+    k = 0
     t = scene.frame_index / scene.fps
     gain = 1.0 + cfg.illumination_amp * np.sin(2 * np.pi * t / 13.0 + scene.phase[2])
     cast = 1.0 + 0.3 * cfg.illumination_amp * np.sin(2 * np.pi * t / 7.0 + np.array([0.0, 2.1, 4.2]))
@@ -141,4 +145,4 @@ def _camera_effects(scene: "SyntheticScene", img: NDArray[np.uint8], rng: np.ran
         dy, dx = (int(v) for v in rng.integers(0, 16, 2))
         h, w = img.shape[:2]
         img = cv2.add(img, noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)
-    return img
+    return img, k

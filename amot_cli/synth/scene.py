@@ -24,6 +24,7 @@ class SynthFrame:
     ids (N,), boxes_xywh (N, 4) top-left x, y, width, height, classes (N,) VisDrone ids,
     visibility (N,) in [0, 1], ignore_xywh (K, 4) ignored regions,
     camera_shift_px: how far the image content moved since the previous frame (at the centre).
+    motion_blur_px: the length of this frame's motion blur in image px (0: sharp, or not rendered).
     """
 
     frame: int
@@ -34,6 +35,7 @@ class SynthFrame:
     visibility: NDArray[np.float32]
     ignore_xywh: NDArray[np.float32]
     camera_shift_px: float
+    motion_blur_px: int = 0
 
 
 class SyntheticScene:
@@ -114,9 +116,9 @@ class SyntheticScene:
         self._prev_matrix = m
         polys, upright = self._object_polygons(m)
         ids, boxes, classes, vis, keep = self._annotate(polys, upright)
-        image = self._draw(m, polys, upright, keep) if render else None
+        image, blur_px = self._draw(m, polys, upright, keep) if render else (None, 0)
         ign = self._project_boxes(m, self.parking_xyxy)
-        return SynthFrame(self.frame_index, image, ids, boxes, classes, vis, ign, shift)
+        return SynthFrame(self.frame_index, image, ids, boxes, classes, vis, ign, shift, blur_px)
 
     def _object_polygons(self, m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """(N, 4, 2) image-pixel corners of every agent; pedestrians are upright in the image."""
@@ -176,7 +178,7 @@ class SyntheticScene:
         ok = (x2 - x1 > 1) & (y2 - y1 > 1)
         return np.stack([x1, y1, x2 - x1, y2 - y1], 1)[ok].astype(np.float32)
 
-    def _draw(self, m, polys, upright, keep) -> NDArray[np.uint8]:
+    def _draw(self, m, polys, upright, keep) -> tuple[NDArray[np.uint8], int]:
         from amot_cli.synth.render import draw_frame
 
         return draw_frame(self, m, polys, upright, keep)
