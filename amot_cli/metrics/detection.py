@@ -11,6 +11,9 @@ a false positive, and they are not in the recall denominator (PASCAL VOC's rule)
 An AP over a size range (COCO's ``areaRng``) marks the objects outside the range difficult and
 passes ``det_ignored`` for the detections outside it: such a detection counts neither way when
 it matches no counted object, so the boxes put on the objects left out are not false positives.
+The matching stays VOC's (each detection takes the free object of highest IoU, difficult ones
+included), where COCO prefers counted objects; the two differ only when a detection overlaps
+a counted and a left-out object both by at least the IoU threshold.
 """
 from __future__ import annotations
 
