@@ -197,7 +197,11 @@ class TfjsModule(nn.Module):
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         values: dict[str, object] = {self.input_name: images}
-        self._parents: dict[int, tuple[torch.Tensor, tuple[int, ...]]] = {}
+        # id(permuted tensor) -> (its source, the permutation, the permuted tensor itself). The
+        # entry holds the permuted tensor so that its id cannot be reused by another tensor
+        # while the entry exists (a freed temporary's id can be, which once returned a stale
+        # source of another layer's shape).
+        self._parents: dict[int, tuple[torch.Tensor, tuple[int, ...], torch.Tensor]] = {}
         folded_adds = {src for src in self._conv_bias}
         for name in self._order:
             node = self.graph.nodes[name]
@@ -211,6 +215,7 @@ class TfjsModule(nn.Module):
                 values[name] = args[0]  # the bias is already inside the convolution
                 continue
             values[name] = self._run(node, args)
+        self._parents = {}
         return [self._value(values, o) for o in self.outputs]
 
     @staticmethod
@@ -223,10 +228,11 @@ class TfjsModule(nn.Module):
 
     def _permute(self, x: torch.Tensor, perm: tuple[int, ...]) -> torch.Tensor:
         parent = self._parents.get(id(x))
-        if parent is not None and tuple(parent[1][p] for p in perm) == tuple(range(len(perm))):
+        if (parent is not None and parent[2] is x
+                and tuple(parent[1][p] for p in perm) == tuple(range(len(perm)))):
             return parent[0]
         out = x.permute(*perm)
-        self._parents[id(out)] = (x, perm)
+        self._parents[id(out)] = (x, perm, out)
         return out
 
     def _run(self, node: TfjsNode, args: list) -> object:  # noqa: C901 - one branch per op

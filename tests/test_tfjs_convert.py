@@ -62,6 +62,27 @@ def test_round_trip_transposes_vanish_from_the_traced_graph(tmp_path: Path) -> N
     assert "Transpose" not in ops and ops.count("Conv") == 1
 
 
+def test_a_round_trip_transpose_returns_only_its_own_source(tmp_path: Path) -> None:
+    """Undoing a permutation returns the tensor it was made from, and only for that very tensor:
+    another tensor that gets a freed permuted temporary's id (CPython reuses ids) must be
+    permuted, not answered with the stale source (it was, rarely: a flaky NanoDet fine-tune
+    whose heads came back with another layer's channels)."""
+    g = TfjsBuilder((1, 2, 8, 8))
+    out = g.transpose("t1", "input_1", [0, 2, 3, 1])
+    module = TfjsModule(load_tfjs(g.save(tmp_path, [out])), [out])
+    module._parents = {}
+    x, z = torch.zeros(1, 2, 3, 4), torch.ones(1, 4, 2, 3)
+    nhwc = module._permute(x, (0, 2, 3, 1))
+    assert module._permute(nhwc, (0, 3, 1, 2)) is x
+    # z takes over the id entry of the permuted tensor, as a reused id would
+    module._parents[id(z)] = module._parents.pop(id(nhwc))
+    back = module._permute(z, (0, 3, 1, 2))
+    assert back is not x and back.shape == (1, 3, 4, 2) and torch.equal(back, z.permute(0, 3, 1, 2))
+    # a forward leaves no entries behind
+    module(torch.zeros(1, 2, 8, 8))
+    assert module._parents == {}
+
+
 def test_depthwise_same_pool_resize_concat_split(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     dw = f16(rng.normal(size=(3, 3, 2, 1)))
