@@ -254,7 +254,7 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
         by_size.update(binned_recall_counts({name: m[1] for name, m in at.items()}, f.classes[g], hidden,
                                             size_bins(gt_xyxy, lb.ratio)))
     ap_by_class, ap_visible_by_class = acc.result(), acc_visible.result()
-    ap = {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_by_class.items())}
+    ap = named(ap_by_class)
     at_high = {VISDRONE_NAME[c]: {"gt": causes[(c, "gt")], "recall": round(causes[(c, "tp")] / max(causes[(c, "gt")], 1), 4),
                                   **{k: causes[(c, k)] for k in FP_CAUSES},
                                   "other class, also own": causes[(c, "other class, also own")],
@@ -265,11 +265,11 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
     veh_visible = [v for c, v in ap_visible_by_class.items() if c in VEHICLES]
     return {"model": model, "input_hw": list(det.input_hw), "ap50": ap,
             "ap50_vehicles_mean": round(float(np.mean(veh)), 4) if veh else None,
-            "ap50_visible": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_visible_by_class.items())},
+            "ap50_visible": named(ap_visible_by_class),
             "ap50_visible_vehicles_mean": round(float(np.mean(veh_visible)), 4) if veh_visible else None,
-            "ap75": {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc75.result().items())},
-            f"ap50_objects_min_{MIN_SIZE_PX:g}px": named_ap(acc_min_size),
-            "ap50_by_motion_blur": {name: {"frames": frames_by_blur[name], "ap50": named_ap(a)}
+            "ap75": named(acc75.result()),
+            f"ap50_objects_min_{MIN_SIZE_PX:g}px": named(acc_min_size.result()),
+            "ap50_by_motion_blur": {name: {"frames": frames_by_blur[name], "ap50": named(a.result())}
                                     for name, a in acc_by_blur.items()},
             "mean_iou_tp_above_high": {VISDRONE_NAME[c]: round(v, 4) for c in sorted(ap_by_class)
                                        if (v := acc.mean_iou_above(c, HIGH)) is not None},
@@ -283,8 +283,9 @@ def evaluate(model: str, frames, threads: int, input_hw) -> dict:
                 for c in sorted({c for c, *_ in by_size})}}
 
 
-def named_ap(acc: APAccumulator) -> dict[str, float]:
-    return {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(acc.result().items())}
+def named(ap_by_class: dict[int, float]) -> dict[str, float]:
+    """Class id -> AP as class name -> AP to 4 decimals, in class-id order (the JSON's form)."""
+    return {VISDRONE_NAME[c]: round(v, 4) for c, v in sorted(ap_by_class.items())}
 
 
 def main() -> int:
