@@ -30,7 +30,9 @@ import numpy as np
 import onnx
 from onnx import helper, numpy_helper
 
-SEPARATE_BIASES: tuple[str, ...] = ("model.heads.hm.bias",)   # export.calibrate_hm.HM_BIAS
+from export.calibrate_hm import HM_BIAS
+
+SEPARATE_BIASES: tuple[str, ...] = (HM_BIAS,)   # the bias export.calibrate_hm shifts
 NOTE = "float head convs fused"   # what amot.source says of a fused file
 
 

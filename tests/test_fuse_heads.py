@@ -12,10 +12,10 @@ ort = pytest.importorskip("onnxruntime")
 
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
+from export.calibrate_hm import HM_BIAS  # noqa: E402
 from export.fuse_heads import fuse_sibling_convs, main  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-HM_BIAS = "model.heads.hm.bias"
 
 
 def _heads_model() -> onnx.ModelProto:
