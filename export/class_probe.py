@@ -1,0 +1,255 @@
+"""Where a JDE model's vehicle-class confusion sits: in its features or in its ``hm`` head.
+
+    python -m export.class_probe --model models/amot-synth-s.onnx \
+        --fit hard:7000:10:40 --fit uav:7100:4:60 --test hard:3000:10:40 --test uav:11000:3:80 \
+        --out benchmarks/results/class_probe
+
+Each evaluated vehicle of a scene (at least the preset's ``min_visibility`` visible, outside the
+ignored regions, its centre inside the image) is one sample. Its class is decided four ways,
+always among the vehicle classes only (car, van, truck, bus; pedestrians are left out):
+
+- ``head``: the class whose ``hm`` logit is highest anywhere in the 3x3 cells around the
+  object's centre cell (stride 4, the cell the training target peaks at): the model's own
+  decision, up to the peak search and the threshold.
+- ``probe head 3x3``: a linear classifier on those 3x3 cells' ``hm`` logits (5 classes x 9
+  cells): the most a recalibration of the head's own outputs can recover.
+- ``probe trunk 1x1`` / ``probe trunk 3x3``: a linear classifier on the trunk features (the
+  heads' input, C channels at stride 4) of the centre cell / its 3x3 cells.
+
+The probes are multinomial logistic regressions (standardised inputs, L2 ``--l2``; torch's
+L-BFGS, full batch) fitted on the ``--fit`` scenes and scored on the ``--test`` scenes: seeds
+disjoint from each other and from every set the probe is compared on. If a linear probe on the
+trunk beats the head by far, the features carry the class and the head's training does not use
+it; if it does not, the confusion is already in the features. Class priors are the scenes'
+own for every row alike, so the rows compare directly; the balanced accuracy (the mean of the
+per-class recalls) is given beside the plain one.
+
+Only ``JDESmall`` architectures (``export.jde_small``) with a folded contract ONNX export load
+here (``load_folded_onnx``); anything else gets a one-line error. Torch-only, so it lives
+under ``export/``. The frames are those of ``benchmarks/detection_ap.py`` (JPEG round trip
+included).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from amot_cli.detect.model_meta import VISDRONE_NAME
+from amot_cli.detect.onnx_model import OnnxDetector
+from amot_cli.io.mot_text import atomic_write_text
+
+VEHICLE_NAMES = ("car", "van", "truck", "bus")
+WAYS = ("head", "probe head 3x3", "probe trunk 1x1", "probe trunk 3x3")
+SIZE_EDGES_PX = (16.0, 24.0, 32.0)   # recall by size: sqrt(w h) in network-input px
+
+
+@dataclass
+class Samples:
+    """N vehicles: labels (N,) index into ``VEHICLE_NAMES``; head_logits (N, 9 * K) the ``hm``
+    logits of the 3x3 cells around each centre (K model classes, cell-major); trunk (N, 9, C)
+    the trunk features of those cells, the centre cell at index 4; sets (N,) the scene set;
+    sizes_px (N,) sqrt(w h) of each box in network-input px."""
+
+    labels: NDArray[np.int64]
+    head_logits: NDArray[np.float32]
+    trunk: NDArray[np.float32]
+    sets: NDArray[np.int64]
+    sizes_px: NDArray[np.float32]
+
+
+def parse_set(text: str) -> tuple[str, int, int, int]:
+    """``preset:seed:num_seqs:frames`` -> its parts."""
+    try:
+        preset, seed, num_seqs, frames = text.split(":")
+        return preset, int(seed), int(num_seqs), int(frames)
+    except ValueError:
+        raise SystemExit(f"{text!r}: give a scene set as preset:seed:num_seqs:frames, e.g. hard:7000:10:40") from None
+
+
+def load_model(path: Path) -> torch.nn.Module:
+    """The ``JDESmall`` architecture whose folded ONNX ``path`` is, with its weights."""
+    import onnx
+
+    from export.jde_small import DEFAULT_CLASSES, build, load_folded_onnx
+
+    props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    source = props.get("amot.source", "")
+    arch = next((a for a in ("jde-small-thin-id8-hc8", "jde-small-thin-id8", "jde-small-thin", "jde-small-hcf",
+                             "jde-small-hc", "jde-small") if f"arch {a})" in source or f"arch {a}," in source), None)
+    if arch is None:
+        raise SystemExit(f"{path}: amot.source names no JDESmall architecture (e.g. 'arch jde-small-hcf'): "
+                         "only folded JDESmall exports can be probed")
+    model = build(arch, len(json.loads(props.get("amot.classes", "[]")) or DEFAULT_CLASSES))
+    try:
+        load_folded_onnx(model, str(path))
+    except (ValueError, KeyError) as e:
+        raise SystemExit(f"{path}: does not load as {arch} ({e})") from None
+    return model.eval()
+
+
+def _trunk_hook(model: torch.nn.Module, store: dict) -> None:
+    model.trunk.register_forward_hook(lambda _m, _i, out: store.__setitem__("trunk", out))
+
+
+def collect(model: torch.nn.Module, model_path: Path, sets: list[tuple[str, int, int, int]], threads: int) -> Samples:
+    """Every evaluated vehicle of ``sets`` as one sample (see the module docstring)."""
+    from benchmarks.detection_ap import evaluated, load_frames
+
+    det = OnnxDetector(model_path, threads=threads)  # its preprocessing only: the runtime's letterbox
+    names = list(det.meta.classes)
+    vehicle_of_class = {VISDRONE_NAME[c]: c for c in det.meta.category_ids}
+    wanted = {vehicle_of_class[n]: i for i, n in enumerate(VEHICLE_NAMES) if n in vehicle_of_class}
+    store: dict = {}
+    _trunk_hook(model, store)
+    labels, head, trunk, set_ids, sizes = [], [], [], [], []
+    torch.set_num_threads(threads)
+    for s, (preset, seed, num_seqs, frames) in enumerate(sets):
+        for image, f, min_vis, _ in load_frames(preset, seed, num_seqs, frames):
+            tensor, lb = det.preprocess(image)
+            with torch.no_grad():
+                hm = model(torch.from_numpy(tensor))["hm"][0].numpy()      # (K, H/4, W/4)
+            feat = store["trunk"][0].numpy()                               # (C, H/4, W/4)
+            _, g, gt_xyxy = evaluated(np.zeros((0, 4)), f)
+            keep = (f.visibility[g] >= min_vis) & np.isin(f.classes[g], list(wanted))
+            hh, ww = hm.shape[1:]
+            centres = (gt_xyxy[:, :2] + gt_xyxy[:, 2:]) / 2.0 * lb.ratio + (lb.pad_x, lb.pad_y)
+            cells = np.floor(centres / 4.0).astype(int)
+            inside = (cells[:, 0] >= 1) & (cells[:, 0] < ww - 1) & (cells[:, 1] >= 1) & (cells[:, 1] < hh - 1)
+            for j in np.flatnonzero(keep & inside):
+                cx, cy = cells[j]
+                head.append(hm[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(len(names), 9).T.reshape(-1))
+                trunk.append(feat[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(feat.shape[0], 9).T)
+                labels.append(wanted[int(f.classes[g][j])])
+                set_ids.append(s)
+                sizes.append(float(np.sqrt(np.prod(gt_xyxy[j, 2:] - gt_xyxy[j, :2]))) * lb.ratio)
+    if not labels:
+        raise SystemExit("no evaluated vehicles in the scenes given")
+    return Samples(np.asarray(labels), np.asarray(head, np.float32), np.asarray(trunk, np.float32),
+                   np.asarray(set_ids), np.asarray(sizes, np.float32))
+
+
+def head_decision(samples: Samples, model_classes: list[str]) -> NDArray[np.int64]:
+    """(N,) the vehicle class with the highest ``hm`` logit over the 3x3 cells."""
+    k = len(model_classes)
+    per_class = samples.head_logits.reshape(-1, 9, k).max(axis=1)
+    cols = [model_classes.index(n) for n in VEHICLE_NAMES]
+    return per_class[:, cols].argmax(axis=1)
+
+
+def fit_probe(x: NDArray[np.float32], y: NDArray[np.int64], l2: float, classes: int = len(VEHICLE_NAMES),
+              iters: int = 300):
+    """A multinomial logistic regression on standardised ``x`` (N, F): returns predict(x') -> (N',)."""
+    mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
+    xt = torch.from_numpy((x - mean) / std).double()
+    yt = torch.from_numpy(y)
+    w = torch.zeros(x.shape[1], classes, dtype=torch.float64, requires_grad=True)
+    b = torch.zeros(classes, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w, b], max_iter=iters, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.nn.functional.cross_entropy(xt @ w + b, yt) + l2 * (w * w).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    w_np, b_np = w.detach().numpy(), b.detach().numpy()
+    return lambda x_new: (((x_new - mean) / std) @ w_np + b_np).argmax(axis=1)
+
+
+def size_labels() -> list[str]:
+    e = SIZE_EDGES_PX
+    return [f"< {e[0]:g} px"] + [f"{a:g}-{b:g} px" for a, b in zip(e, e[1:])] + [f">= {e[-1]:g} px"]
+
+
+def scores(pred: NDArray[np.int64], y: NDArray[np.int64], sizes_px: NDArray[np.float32]) -> dict:
+    """Accuracy, balanced accuracy, per-class recall, the confusion counts (true -> predicted)
+    and per class the (samples, recall) in each size bin (``SIZE_EDGES_PX``; empty bins left out)."""
+    recall = {n: round(float((pred[y == i] == i).mean()), 4) for i, n in enumerate(VEHICLE_NAMES) if (y == i).any()}
+    confusion = {n: {m: int(((y == i) & (pred == j)).sum()) for j, m in enumerate(VEHICLE_NAMES)}
+                 for i, n in enumerate(VEHICLE_NAMES) if (y == i).any()}
+    bins = np.digitize(sizes_px, SIZE_EDGES_PX)
+    by_size = {n: {label: [int(m.sum()), round(float((pred[m] == i).mean()), 4)]
+                   for b, label in enumerate(size_labels()) if (m := (y == i) & (bins == b)).any()}
+               for i, n in enumerate(VEHICLE_NAMES) if (y == i).any()}
+    return {"samples": int(len(y)), "accuracy": round(float((pred == y).mean()), 4),
+            "balanced_accuracy": round(float(np.mean(list(recall.values()))), 4), "recall": recall,
+            "confusion": confusion, "recall_by_size": by_size}
+
+
+def probe(model_path: Path, fit_sets, test_sets, l2: float, threads: int) -> dict:
+    model = load_model(model_path)
+    classes = list(OnnxDetector(model_path, threads=1).meta.classes)
+    fit, test = collect(model, model_path, fit_sets, threads), collect(model, model_path, test_sets, threads)
+    inputs = {"probe head 3x3": lambda s: s.head_logits,
+              "probe trunk 1x1": lambda s: s.trunk[:, 4],
+              "probe trunk 3x3": lambda s: s.trunk.reshape(len(s.labels), -1)}
+    predicted = {"head": (head_decision(fit, classes), head_decision(test, classes))}
+    for way, features in inputs.items():
+        predict = fit_probe(features(fit), fit.labels, l2)
+        predicted[way] = (predict(features(fit)), predict(features(test)))
+    out = {"model": str(model_path), "fit_sets": [":".join(map(str, s)) for s in fit_sets], "l2": l2,
+           "trunk_channels": int(fit.trunk.shape[2]), "fit": {}, "test": {}}
+    for way in WAYS:
+        out["fit"][way] = scores(predicted[way][0], fit.labels, fit.sizes_px)
+        for s, name in enumerate(":".join(map(str, t)) for t in test_sets):
+            m = test.sets == s
+            out["test"].setdefault(name, {})[way] = scores(predicted[way][1][m], test.labels[m], test.sizes_px[m])
+    return out
+
+
+def markdown(result: dict) -> str:
+    lines = [f"# Vehicle class: head against linear probes (`{result['model']}`)", "",
+             f"Probes fitted on {', '.join(result['fit_sets'])} (L2 {result['l2']:g}; trunk "
+             f"{result['trunk_channels']} channels). Recall per class, accuracy, balanced accuracy; "
+             "car -> van = cars called van, van -> car = vans called car.", "",
+             "| scenes | decided by | samples | car | van | truck | bus | accuracy | balanced | car -> van | van -> car |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = [("fit: " + "+".join(result["fit_sets"]), result["fit"])] + [(k, v) for k, v in result["test"].items()]
+    for name, ways in rows:
+        for way, s in ways.items():
+            r, c = s["recall"], s["confusion"]
+            lines.append(f"| {name} | {way} | {s['samples']} | " + " | ".join(f"{r[n]:.3f}" if n in r else "-" for n in VEHICLE_NAMES)
+                         + f" | {s['accuracy']:.3f} | {s['balanced_accuracy']:.3f} | {c.get('car', {}).get('van', 0)}"
+                         f" | {c.get('van', {}).get('car', 0)} |")
+    lines += ["", "Recall by size (sqrt(w h) in network-input px; samples in brackets), held-out scenes:", "",
+              "| scenes | decided by | class | " + " | ".join(size_labels()) + " |",
+              "|---|---|---|" + "---|" * len(size_labels())]
+    for name, ways in result["test"].items():
+        for way in ("head", "probe trunk 3x3"):
+            for cls in ("car", "van"):
+                cells = ways[way]["recall_by_size"].get(cls, {})
+                lines.append(f"| {name} | {way} | {cls} | " + " | ".join(
+                    f"{cells[b][1]:.3f} ({cells[b][0]})" if b in cells else "-" for b in size_labels()) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", type=Path, required=True, help="a folded JDESmall contract ONNX (fp32)")
+    ap.add_argument("--fit", action="append", required=True, help="preset:seed:num_seqs:frames the probes learn on")
+    ap.add_argument("--test", action="append", required=True, help="preset:seed:num_seqs:frames they are scored on")
+    ap.add_argument("--l2", type=float, default=1e-3, help="L2 penalty on the probe weights (standardised inputs)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None, help="write OUT.json and OUT.md")
+    args = ap.parse_args(argv)
+    if not args.model.is_file():
+        raise SystemExit(f"{args.model}: no such file")
+    result = probe(args.model, [parse_set(s) for s in args.fit], [parse_set(s) for s in args.test], args.l2, args.threads)
+    text = markdown(result)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.out.with_suffix(".json"), json.dumps(result, indent=1) + "\n")
+        atomic_write_text(args.out.with_suffix(".md"), text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
