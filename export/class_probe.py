@@ -97,47 +97,59 @@ def _trunk_hook(model: torch.nn.Module, store: dict) -> None:
     model.trunk.register_forward_hook(lambda _m, _i, out: store.__setitem__("trunk", out))
 
 
-def collect(model: torch.nn.Module, model_path: Path, sets: list[tuple[str, int, int, int]], threads: int) -> Samples:
-    """Every evaluated vehicle of ``sets`` as one sample (see the module docstring)."""
+def vehicle_samples(det: OnnxDetector, sets: list[tuple[str, int, int, int]]):
+    """Per frame of ``sets``: (set index, the network input (1, 3, H, W), its samples (M, 4)
+    float: label index into ``VEHICLE_NAMES``, centre cell x, y (stride 4), size sqrt(w h) in
+    network-input px). The samples are the evaluated vehicles (the module docstring) whose
+    centre cell has all 8 neighbours on the map; ``det`` gives the runtime's letterbox."""
     from benchmarks.detection_ap import evaluated, load_frames
 
-    det = OnnxDetector(model_path, threads=threads)  # its preprocessing only: the runtime's letterbox
-    names = list(det.meta.classes)
     vehicle_of_class = {VISDRONE_NAME[c]: c for c in det.meta.category_ids}
     wanted = {vehicle_of_class[n]: i for i, n in enumerate(VEHICLE_NAMES) if n in vehicle_of_class}
-    store: dict = {}
-    _trunk_hook(model, store)
-    labels, head, trunk, set_ids, sizes = [], [], [], [], []
-    torch.set_num_threads(threads)
+    hh, ww = det.input_hw[0] // 4, det.input_hw[1] // 4
     for s, (preset, seed, num_seqs, frames) in enumerate(sets):
         for image, f, min_vis, _ in load_frames(preset, seed, num_seqs, frames):
             tensor, lb = det.preprocess(image)
-            with torch.no_grad():
-                hm = model(torch.from_numpy(tensor))["hm"][0].numpy()      # (K, H/4, W/4)
-            feat = store["trunk"][0].numpy()                               # (C, H/4, W/4)
             _, g, gt_xyxy = evaluated(np.zeros((0, 4)), f)
             keep = (f.visibility[g] >= min_vis) & np.isin(f.classes[g], list(wanted))
-            hh, ww = hm.shape[1:]
             centres = (gt_xyxy[:, :2] + gt_xyxy[:, 2:]) / 2.0 * lb.ratio + (lb.pad_x, lb.pad_y)
-            cells = np.floor(centres / 4.0).astype(int)
-            inside = (cells[:, 0] >= 1) & (cells[:, 0] < ww - 1) & (cells[:, 1] >= 1) & (cells[:, 1] < hh - 1)
-            for j in np.flatnonzero(keep & inside):
-                cx, cy = cells[j]
-                head.append(hm[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(len(names), 9).T.reshape(-1))
-                trunk.append(feat[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(feat.shape[0], 9).T)
-                labels.append(wanted[int(f.classes[g][j])])
-                set_ids.append(s)
-                sizes.append(float(np.sqrt(np.prod(gt_xyxy[j, 2:] - gt_xyxy[j, :2]))) * lb.ratio)
-    if not labels:
+            cells = np.floor(centres / 4.0)
+            keep &= (cells[:, 0] >= 1) & (cells[:, 0] < ww - 1) & (cells[:, 1] >= 1) & (cells[:, 1] < hh - 1)
+            sizes = np.sqrt(np.prod(gt_xyxy[:, 2:] - gt_xyxy[:, :2], axis=1)) * lb.ratio
+            labels = [wanted.get(int(c), -1) for c in f.classes[g]]
+            yield s, tensor, np.c_[labels, cells, sizes][keep]
+
+
+def collect(model: torch.nn.Module, model_path: Path, sets: list[tuple[str, int, int, int]], threads: int) -> Samples:
+    """Every evaluated vehicle of ``sets`` as one sample (see the module docstring)."""
+    det = OnnxDetector(model_path, threads=threads)  # its preprocessing only: the runtime's letterbox
+    k = len(det.meta.classes)
+    store: dict = {}
+    _trunk_hook(model, store)
+    rows, head, trunk, set_ids = [], [], [], []
+    torch.set_num_threads(threads)
+    for s, tensor, samples in vehicle_samples(det, sets):
+        with torch.no_grad():
+            hm = model(torch.from_numpy(tensor))["hm"][0].numpy()      # (K, H/4, W/4)
+        feat = store["trunk"][0].numpy()                               # (C, H/4, W/4)
+        for row in samples:
+            cx, cy = int(row[1]), int(row[2])
+            head.append(hm[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(k, 9).T.reshape(-1))
+            trunk.append(feat[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(feat.shape[0], 9).T)
+            rows.append(row)
+            set_ids.append(s)
+    if not rows:
         raise SystemExit("no evaluated vehicles in the scenes given")
-    return Samples(np.asarray(labels), np.asarray(head, np.float32), np.asarray(trunk, np.float32),
-                   np.asarray(set_ids), np.asarray(sizes, np.float32))
+    table = np.asarray(rows)
+    return Samples(table[:, 0].astype(np.int64), np.asarray(head, np.float32), np.asarray(trunk, np.float32),
+                   np.asarray(set_ids), table[:, 3].astype(np.float32))
 
 
-def head_decision(samples: Samples, model_classes: list[str]) -> NDArray[np.int64]:
-    """(N,) the vehicle class with the highest ``hm`` logit over the 3x3 cells."""
+def head_decision(head_logits: NDArray[np.float32], model_classes: list[str]) -> NDArray[np.int64]:
+    """(N,) the vehicle class with the highest ``hm`` logit over the 3x3 cells; head_logits
+    (N, 9 * K) as ``Samples.head_logits`` (scores order alike)."""
     k = len(model_classes)
-    per_class = samples.head_logits.reshape(-1, 9, k).max(axis=1)
+    per_class = head_logits.reshape(-1, 9, k).max(axis=1)
     cols = [model_classes.index(n) for n in VEHICLE_NAMES]
     return per_class[:, cols].argmax(axis=1)
 
@@ -190,7 +202,7 @@ def probe(model_path: Path, fit_sets, test_sets, l2: float, threads: int) -> dic
     inputs = {"probe head 3x3": lambda s: s.head_logits,
               "probe trunk 1x1": lambda s: s.trunk[:, 4],
               "probe trunk 3x3": lambda s: s.trunk.reshape(len(s.labels), -1)}
-    predicted = {"head": (head_decision(fit, classes), head_decision(test, classes))}
+    predicted = {"head": (head_decision(fit.head_logits, classes), head_decision(test.head_logits, classes))}
     for way, features in inputs.items():
         predict = fit_probe(features(fit), fit.labels, l2)
         predicted[way] = (predict(features(fit)), predict(features(test)))
@@ -230,6 +242,16 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_outputs(out: Path | None, result: dict, text: str) -> None:
+    """Print ``text``; with ``out``, also write OUT.json (``result``) and OUT.md (``text``), each
+    to a temporary name first."""
+    print(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out.with_suffix(".json"), json.dumps(result, indent=1) + "\n")
+        atomic_write_text(out.with_suffix(".md"), text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, required=True, help="a folded JDESmall contract ONNX (fp32)")
@@ -242,12 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.model.is_file():
         raise SystemExit(f"{args.model}: no such file")
     result = probe(args.model, [parse_set(s) for s in args.fit], [parse_set(s) for s in args.test], args.l2, args.threads)
-    text = markdown(result)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.out.with_suffix(".json"), json.dumps(result, indent=1) + "\n")
-        atomic_write_text(args.out.with_suffix(".md"), text)
+    write_outputs(args.out, result, markdown(result))
     return 0
 
 

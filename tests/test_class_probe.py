@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
-from export.class_probe import (VEHICLE_NAMES, Samples, collect, fit_probe, head_decision,  # noqa: E402
+from export.class_probe import (VEHICLE_NAMES, collect, fit_probe, head_decision,  # noqa: E402
                                 load_model, scores)
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -24,9 +24,7 @@ def test_head_decision_is_the_highest_vehicle_logit_over_the_3x3_cells() -> None
     logits[0, 0, 0] = 9.0           # a pedestrian logit never counts
     logits[1, 2, 4] = 0.5           # sample 1: bus
     logits[1, 4, 3] = 0.4           # truck a little lower
-    s = Samples(np.zeros(2, np.int64), logits.reshape(2, -1), np.zeros((2, 9, 1), np.float32), np.zeros(2, np.int64),
-                np.ones(2, np.float32))
-    assert head_decision(s, CLASSES).tolist() == [VEHICLE_NAMES.index("van"), VEHICLE_NAMES.index("bus")]
+    assert head_decision(logits.reshape(2, -1), CLASSES).tolist() == [VEHICLE_NAMES.index("van"), VEHICLE_NAMES.index("bus")]
 
 
 def test_scores_by_hand() -> None:
@@ -88,3 +86,31 @@ def test_collect_on_the_bundled_model_matches_its_onnx_logits() -> None:
 def test_a_model_that_is_not_jde_small_gets_a_one_line_error() -> None:
     with pytest.raises(SystemExit, match="no JDESmall architecture"):
         load_model(MODELS / "amot-coco-nanodet-int8.onnx")
+
+
+def test_crops_are_centred_on_the_cell_and_padded_outside() -> None:
+    from export.crop_cnn import CROP_PX, crops
+
+    tensor = np.zeros((1, 3, 128, 160), np.float32)
+    tensor[0, :, 42, 26] = 1.0                     # the centre pixel of cell (6, 10): x 6*4+2, y 10*4+2
+    samples = np.array([[1, 6, 10, 20.0], [0, 0, 0, 5.0]])
+    out = crops(tensor, samples)
+    assert out.shape == (2, 3, CROP_PX, CROP_PX)
+    r = CROP_PX // 2
+    assert out[0, :, r, r].tolist() == [1.0, 1.0, 1.0] and out[0].sum() == 3.0
+    # cell (0, 0): its centre is input px (2, 2), so the window's first r - 2 rows and columns lie outside
+    assert (out[1, :, :r - 2, :] == 0.5).all() and (out[1, :, :, :r - 2] == 0.5).all()
+    assert (out[1, :, r - 2:, r - 2:] == 0.0).all()
+
+
+def test_training_crops_are_labelled_vehicles_of_fresh_scenes() -> None:
+    from itertools import islice
+
+    from export.crop_cnn import CROP_PX, _TrainingCrops, build_cnn
+
+    pairs = list(islice(iter(_TrainingCrops(MODELS / "amot-synth-s-int8.onnx", seed=0)), 60))
+    labels = {label for _, label in pairs}
+    assert labels <= set(range(len(VEHICLE_NAMES))) and len(labels) >= 2
+    assert all(c.shape == (3, CROP_PX, CROP_PX) for c, _ in pairs)
+    import torch
+    assert build_cnn()(torch.stack([c for c, _ in pairs[:4]])).shape == (4, len(VEHICLE_NAMES))
