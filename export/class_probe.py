@@ -1,11 +1,11 @@
 """Where a JDE model's vehicle-class confusion sits: in its features or in its ``hm`` head.
 
     python -m export.class_probe --model models/amot-synth-s.onnx \
-        --fit hard:7000:10:40 --fit uav:7100:4:60 --test hard:3000:10:40 --test uav:11000:3:80 \
-        --out benchmarks/results/class_probe
+        --fit hard:7000:100:10 --fit uav:7100:50:10 --test hard:3000:10:40 --test uav:11000:3:80 \
+        --out benchmarks/results/class_probe/probe_stage11_150scenes
 
 Each evaluated vehicle of a scene (at least the preset's ``min_visibility`` visible, outside the
-ignored regions, its centre inside the image) is one sample. Its class is decided four ways,
+ignored regions, its centre cell at least one cell inside the stride-4 map) is one sample. Its class is decided four ways,
 always among the vehicle classes only (car, van, truck, bus; pedestrians are left out):
 
 - ``head``: the class whose ``hm`` logit is highest anywhere in the 3x3 cells around the
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,12 +77,11 @@ def load_model(path: Path) -> torch.nn.Module:
     """The ``JDESmall`` architecture whose folded ONNX ``path`` is, with its weights."""
     import onnx
 
-    from export.jde_small import DEFAULT_CLASSES, build, load_folded_onnx
+    from export.jde_small import ARCHS, DEFAULT_CLASSES, build, load_folded_onnx
 
     props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
-    source = props.get("amot.source", "")
-    arch = next((a for a in ("jde-small-thin-id8-hc8", "jde-small-thin-id8", "jde-small-thin", "jde-small-hcf",
-                             "jde-small-hc", "jde-small") if f"arch {a})" in source or f"arch {a}," in source), None)
+    named = re.search(r"\barch ([\w-]+)", props.get("amot.source", ""))
+    arch = named.group(1) if named and named.group(1) in ARCHS else None
     if arch is None:
         raise SystemExit(f"{path}: amot.source names no JDESmall architecture (e.g. 'arch jde-small-hcf'): "
                          "only folded JDESmall exports can be probed")
@@ -89,7 +89,7 @@ def load_model(path: Path) -> torch.nn.Module:
     try:
         load_folded_onnx(model, str(path))
     except (ValueError, KeyError) as e:
-        raise SystemExit(f"{path}: does not load as {arch} ({e})") from None
+        raise SystemExit(f"{path}: does not load as {arch} (give its fp32 export, not the int8 one; {e})") from None
     return model.eval()
 
 
