@@ -86,6 +86,8 @@ def test_collect_on_the_bundled_model_matches_its_onnx_logits() -> None:
 def test_a_model_that_is_not_jde_small_gets_a_one_line_error() -> None:
     with pytest.raises(SystemExit, match="no JDESmall architecture"):
         load_model(MODELS / "amot-coco-nanodet-int8.onnx")
+    with pytest.raises(SystemExit, match="give its fp32 export"):
+        load_model(MODELS / "amot-synth-s-int8.onnx")
 
 
 def test_crops_are_centred_on_the_cell_and_padded_outside() -> None:
