@@ -1,8 +1,9 @@
 """A pixel-level reference for the vehicle-class decision: a small CNN trained only on the
 vehicles' crops of the network input.
 
-    python -m export.crop_cnn --model models/amot-synth-s.onnx --minutes 20 \
-        --test hard:3000:10:40 --test uav:12000:3:80 --out benchmarks/results/class_probe/crop_cnn
+    python -m export.crop_cnn --model models/amot-synth-s.onnx --minutes 35 --batch 64 \
+        --test hard:3000:10:40 --test hard:12000:10:40 --test uav:11000:3:80 --test uav:12000:3:80 \
+        --out benchmarks/results/class_probe/crop_cnn
 
 ``export.class_probe`` showed that no linear probe on a JDE model's trunk decides car / van /
 truck / bus better than its ``hm`` head. This asks the next question: how well can anything
