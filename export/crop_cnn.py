@@ -124,6 +124,8 @@ def evaluate(cnn: nn.Module, model_path: Path, test_sets, threads: int) -> dict:
             head_logits += [hm[:, int(cy) - 1:int(cy) + 2, int(cx) - 1:int(cx) + 2].reshape(k, 9).T.reshape(-1)
                             for cx, cy in samples[:, 1:3]]
             rows.append(samples)
+        if not rows:
+            raise SystemExit(f"{name}: no evaluated vehicles in these scenes")
         table = np.concatenate(rows)
         y, sizes = table[:, 0].astype(np.int64), table[:, 3].astype(np.float32)
         head = head_decision(np.asarray(head_logits, np.float32), list(det.meta.classes))
