@@ -194,14 +194,23 @@ def match_at_threshold(det_xyxy, det_scores, det_classes, gt_xyxy, gt_classes, g
     return out, found
 
 
-def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
+def scene_frames(preset: str, seed: int, num_seqs: int, frames: int):
+    """(image (H, W, 3) BGR after the JPEG round trip, its ``SynthFrame``, the ``SyntheticScene``
+    (its traffic state, as of this frame), sequence index) for the frames of ``amot synth OUT
+    --preset PRESET --num-seqs NUM_SEQS --seed SEED``."""
     cfg = get_preset(preset)
     for k in range(num_seqs):
         scene = SyntheticScene(cfg, sequence_seed(seed, k))
         for _ in range(frames):
             f = scene.next_frame()
             ok, buf = cv2.imencode(".jpg", f.image_bgr, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_q])
-            yield cv2.imdecode(buf, cv2.IMREAD_COLOR), f, cfg.min_visibility, k
+            yield cv2.imdecode(buf, cv2.IMREAD_COLOR), f, scene, k
+
+
+def load_frames(preset: str, seed: int, num_seqs: int, frames: int):
+    """(image, ``SynthFrame``, the preset's min_visibility, sequence index): ``scene_frames``."""
+    for image, f, scene, k in scene_frames(preset, seed, num_seqs, frames):
+        yield image, f, scene.cfg.min_visibility, k
 
 
 def evaluated(det_xyxy, frame):

@@ -93,10 +93,6 @@ def load_model(path: Path) -> torch.nn.Module:
     return model.eval()
 
 
-def _trunk_hook(model: torch.nn.Module, store: dict) -> None:
-    model.trunk.register_forward_hook(lambda _m, _i, out: store.__setitem__("trunk", out))
-
-
 def vehicle_samples(det: OnnxDetector, sets: list[tuple[str, int, int, int]]):
     """Per frame of ``sets``: (set index, the network input (1, 3, H, W), its samples (M, 4)
     float: label index into ``VEHICLE_NAMES``, centre cell x, y (stride 4), size sqrt(w h) in
@@ -120,12 +116,12 @@ def vehicle_samples(det: OnnxDetector, sets: list[tuple[str, int, int, int]]):
             yield s, tensor, np.c_[labels, cells, sizes][keep]
 
 
-def collect(model: torch.nn.Module, model_path: Path, sets: list[tuple[str, int, int, int]], threads: int) -> Samples:
-    """Every evaluated vehicle of ``sets`` as one sample (see the module docstring)."""
-    det = OnnxDetector(model_path, threads=threads)  # its preprocessing only: the runtime's letterbox
+def collect(model: torch.nn.Module, det: OnnxDetector, sets: list[tuple[str, int, int, int]], threads: int) -> Samples:
+    """Every evaluated vehicle of ``sets`` as one sample (see the module docstring); ``det``
+    (the same file) gives only the runtime's letterbox."""
     k = len(det.meta.classes)
     store: dict = {}
-    _trunk_hook(model, store)
+    hook = model.trunk.register_forward_hook(lambda _m, _i, out: store.__setitem__("trunk", out))
     rows, head, trunk, set_ids = [], [], [], []
     torch.set_num_threads(threads)
     for s, tensor, samples in vehicle_samples(det, sets):
@@ -138,6 +134,7 @@ def collect(model: torch.nn.Module, model_path: Path, sets: list[tuple[str, int,
             trunk.append(feat[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(feat.shape[0], 9).T)
             rows.append(row)
             set_ids.append(s)
+    hook.remove()
     if not rows:
         raise SystemExit("no evaluated vehicles in the scenes given")
     table = np.asarray(rows)
@@ -196,9 +193,9 @@ def scores(pred: NDArray[np.int64], y: NDArray[np.int64], sizes_px: NDArray[np.f
 
 
 def probe(model_path: Path, fit_sets, test_sets, l2: float, threads: int) -> dict:
-    model = load_model(model_path)
-    classes = list(OnnxDetector(model_path, threads=1).meta.classes)
-    fit, test = collect(model, model_path, fit_sets, threads), collect(model, model_path, test_sets, threads)
+    model, det = load_model(model_path), OnnxDetector(model_path, threads=threads)
+    classes = list(det.meta.classes)
+    fit, test = collect(model, det, fit_sets, threads), collect(model, det, test_sets, threads)
     inputs = {"probe head 3x3": lambda s: s.head_logits,
               "probe trunk 1x1": lambda s: s.trunk[:, 4],
               "probe trunk 3x3": lambda s: s.trunk.reshape(len(s.labels), -1)}

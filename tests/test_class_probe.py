@@ -61,8 +61,8 @@ def test_collect_on_the_bundled_model_matches_its_onnx_logits() -> None:
     from benchmarks.detection_ap import load_frames
 
     path = MODELS / "amot-synth-s.onnx"
-    model = load_model(path)
-    s = collect(model, path, [("uav", 1000, 1, 2)], threads=2)
+    model, det = load_model(path), OnnxDetector(path, threads=2)
+    s = collect(model, det, [("uav", 1000, 1, 2)], threads=2)
     # the same vehicles counted here by the rules alone (uav has no ignored regions); the
     # letterbox maps 1280x720 onto 672x378 + 3 px of padding top and bottom
     expected = []
@@ -74,7 +74,6 @@ def test_collect_on_the_bundled_model_matches_its_onnx_logits() -> None:
     assert len(expected) >= 10 and s.labels.tolist() == expected
     assert s.head_logits.shape == (len(s.labels), 45) and s.trunk.shape == (len(s.labels), 9, 64)
     image, *_ = next(iter(load_frames("uav", 1000, 1, 1)))
-    det = OnnxDetector(path, threads=2)
     tensor, _ = det.preprocess(image)
     import torch
     with torch.no_grad():

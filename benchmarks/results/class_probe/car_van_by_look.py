@@ -11,15 +11,12 @@ import sys
 from collections import Counter, defaultdict
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
-from amot_cli.synth import SyntheticScene, get_preset  # noqa: E402
 from amot_cli.synth.world import MARKINGS_BGR, PALETTE_BGR  # noqa: E402
-from amot_cli.synth.writer import sequence_seed  # noqa: E402
-from benchmarks.detection_ap import evaluated  # noqa: E402
+from benchmarks.detection_ap import evaluated, scene_frames  # noqa: E402
 
 SETS = [("hard", 3000, 10, 40), ("hard", 12000, 10, 40), ("uav", 11000, 3, 80), ("uav", 12000, 3, 80)]
 CAR, VAN = 4, 5
@@ -34,32 +31,27 @@ def main() -> None:
     total, right = Counter(), Counter()
     per_van: dict[tuple, list[bool]] = defaultdict(list)
     for preset, seed, num_seqs, frames in SETS:
-        cfg = get_preset(preset)
-        for k in range(num_seqs):
-            scene = SyntheticScene(cfg, sequence_seed(seed, k))
-            for _ in range(frames):
-                f = scene.next_frame()
-                _, buf = cv2.imencode(".jpg", f.image_bgr, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_q])
-                tensor, lb = det.preprocess(cv2.imdecode(buf, cv2.IMREAD_COLOR))
-                hm = det.run(tensor)["hm"][0]  # (K, H/4, W/4) scores
-                _, g, xy = evaluated(np.zeros((0, 4)), f)
-                tr = scene.traffic
-                agent = {int(v): i for i, v in enumerate(tr.ids)}
-                for j in np.flatnonzero((f.visibility[g] >= cfg.min_visibility) & np.isin(f.classes[g], [CAR, VAN])):
-                    cx, cy = (((xy[j, :2] + xy[j, 2:]) / 2 * lb.ratio + (lb.pad_x, lb.pad_y)) // 4).astype(int)
-                    if not (1 <= cx < hm.shape[2] - 1 and 1 <= cy < hm.shape[1] - 1):
-                        continue
-                    vehicle_scores = hm[1:5, cy - 1:cy + 2, cx - 1:cx + 2].reshape(4, 9).max(axis=1)
-                    cls, a = int(f.classes[g][j]), agent[int(f.ids[g][j])]
-                    ok = int(vehicle_scores.argmax()) == (0 if cls == CAR else 1)
-                    mk = int(tr.marking[a])
-                    marking = "none" if mk < 0 else "dark" if mk == DARK else "white" if mk == WHITE else "coloured"
-                    colour = COLOURS[int(np.abs(PALETTE_BGR - tr.colour[a]).sum(axis=1).argmin())]
-                    for key in ((cls, "all"), (cls, "marking " + marking), (cls, "body " + colour)):
-                        total[key] += 1
-                        right[key] += ok
-                    if cls == VAN:
-                        per_van[(preset, seed, k, int(f.ids[g][j]))].append(ok)
+        for image, f, scene, k in scene_frames(preset, seed, num_seqs, frames):
+            tensor, lb = det.preprocess(image)
+            hm = det.run(tensor)["hm"][0]  # (K, H/4, W/4) scores
+            _, g, xy = evaluated(np.zeros((0, 4)), f)
+            tr = scene.traffic
+            agent = {int(v): i for i, v in enumerate(tr.ids)}
+            for j in np.flatnonzero((f.visibility[g] >= scene.cfg.min_visibility) & np.isin(f.classes[g], [CAR, VAN])):
+                cx, cy = (((xy[j, :2] + xy[j, 2:]) / 2 * lb.ratio + (lb.pad_x, lb.pad_y)) // 4).astype(int)
+                if not (1 <= cx < hm.shape[2] - 1 and 1 <= cy < hm.shape[1] - 1):
+                    continue
+                vehicle_scores = hm[1:5, cy - 1:cy + 2, cx - 1:cx + 2].reshape(4, 9).max(axis=1)
+                cls, a = int(f.classes[g][j]), agent[int(f.ids[g][j])]
+                ok = int(vehicle_scores.argmax()) == (0 if cls == CAR else 1)
+                mk = int(tr.marking[a])
+                marking = "none" if mk < 0 else "dark" if mk == DARK else "white" if mk == WHITE else "coloured"
+                colour = COLOURS[int(np.abs(PALETTE_BGR - tr.colour[a]).sum(axis=1).argmin())]
+                for key in ((cls, "all"), (cls, "marking " + marking), (cls, "body " + colour)):
+                    total[key] += 1
+                    right[key] += ok
+                if cls == VAN:
+                    per_van[(preset, seed, k, int(f.ids[g][j]))].append(ok)
     print("class | look | samples | recall of the head's decision")
     for key in sorted(total, key=lambda t: (t[0], t[1] != "all", t[1])):
         print(f"{'car' if key[0] == CAR else 'van'} | {key[1]} | {total[key]} | {right[key] / total[key]:.3f}")
