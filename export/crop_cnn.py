@@ -3,7 +3,7 @@ vehicles' crops of the network input.
 
     python -m export.crop_cnn --model models/amot-synth-s.onnx --minutes 35 --batch 64 \
         --test hard:3000:10:40 --test hard:12000:10:40 --test uav:11000:3:80 --test uav:12000:3:80 \
-        --out benchmarks/results/class_probe/crop_cnn
+        --out benchmarks/results/class_probe/crop_cnn [--save runs/crop_cnn.pt]
 
 ``export.class_probe`` showed that no linear probe on a JDE model's trunk decides car / van /
 truck / bus better than its ``hm`` head. This asks the next question: how well can anything
@@ -108,18 +108,30 @@ def train(model_path: Path, minutes: float, batch: int, lr: float, seed: int, lo
     return cnn.eval()
 
 
+def head_shares(head_scores: NDArray[np.float32], model_classes: list[str]) -> NDArray[np.float32]:
+    """(N, 4) each vehicle class's highest ``hm`` score over the 3x3 cells, divided by their sum:
+    the head's decision as a distribution over ``VEHICLE_NAMES``, to combine with the CNN's.
+    head_scores (N, 9 * K) post-sigmoid scores, laid out as ``Samples.head_logits``."""
+    k = len(model_classes)
+    per_class = head_scores.reshape(-1, 9, k).max(axis=1)[:, [model_classes.index(n) for n in VEHICLE_NAMES]]
+    per_class = np.maximum(per_class, 1e-6)
+    return per_class / per_class.sum(axis=1, keepdims=True)
+
+
 def evaluate(cnn: nn.Module, model_path: Path, test_sets, threads: int) -> dict:
-    """Per test set: the CNN's scores and the ONNX model's own head decision on the same samples."""
+    """Per test set: the CNN's scores, the ONNX model's own head decision on the same samples,
+    and the two combined (the CNN's log-probabilities plus the log of ``head_shares``): if the
+    combination beats both, the crop carries what the trunk does not use."""
     det = OnnxDetector(model_path, threads=threads)
     k = len(det.meta.classes)
     out: dict = {}
     for s, name in enumerate(":".join(map(str, t)) for t in test_sets):
-        rows, cnn_pred, head_logits = [], [], []
+        rows, cnn_logp, head_logits = [], [], []
         for _, tensor, samples in vehicle_samples(det, [test_sets[s]]):
             if not len(samples):
                 continue
             with torch.no_grad():
-                cnn_pred.append(cnn(torch.from_numpy(crops(tensor, samples))).argmax(1).numpy())
+                cnn_logp.append(torch.log_softmax(cnn(torch.from_numpy(crops(tensor, samples))), 1).numpy())
             hm = det.run(tensor)["hm"][0]     # scores: they order as the logits do
             head_logits += [hm[:, int(cy) - 1:int(cy) + 2, int(cx) - 1:int(cx) + 2].reshape(k, 9).T.reshape(-1)
                             for cx, cy in samples[:, 1:3]]
@@ -128,9 +140,12 @@ def evaluate(cnn: nn.Module, model_path: Path, test_sets, threads: int) -> dict:
             raise SystemExit(f"{name}: no evaluated vehicles in these scenes")
         table = np.concatenate(rows)
         y, sizes = table[:, 0].astype(np.int64), table[:, 3].astype(np.float32)
-        head = head_decision(np.asarray(head_logits, np.float32), list(det.meta.classes))
-        out[name] = {"head": scores(head, y, sizes),
-                     "crop cnn": scores(np.concatenate(cnn_pred), y, sizes)}
+        head_scores = np.asarray(head_logits, np.float32)
+        logp = np.concatenate(cnn_logp)
+        out[name] = {"head": scores(head_decision(head_scores, list(det.meta.classes)), y, sizes),
+                     "crop cnn": scores(logp.argmax(1), y, sizes),
+                     "head + crop cnn": scores((logp + np.log(head_shares(head_scores, list(det.meta.classes)))).argmax(1),
+                                               y, sizes)}
     return out
 
 
@@ -144,12 +159,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="write OUT.json and OUT.md")
+    ap.add_argument("--save", type=Path, default=None, help="also save the trained CNN's state_dict here (e.g. under runs/)")
     args = ap.parse_args(argv)
     if not args.model.is_file():
         raise SystemExit(f"{args.model}: no such file")
     torch.set_num_threads(args.threads)
     test_sets = [parse_set(s) for s in args.test]
     cnn = train(args.model, args.minutes, args.batch, args.lr, args.seed, log=lambda m: print(m, flush=True))
+    if args.save is not None:
+        args.save.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(cnn.state_dict(), args.save)
     result = {"model": str(args.model), "crop_px": CROP_PX, "minutes": args.minutes, "seed": args.seed,
               "parameters": sum(p.numel() for p in cnn.parameters()), "test": evaluate(cnn, args.model, test_sets, args.threads)}
     lines = [f"# Vehicle class from the crop alone ({CROP_PX} px, {result['parameters']} parameters, "

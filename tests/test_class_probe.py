@@ -115,3 +115,16 @@ def test_training_crops_are_labelled_vehicles_of_fresh_scenes() -> None:
     assert all(c.shape == (3, CROP_PX, CROP_PX) for c, _ in pairs)
     import torch
     assert build_cnn()(torch.stack([c for c, _ in pairs[:4]])).shape == (4, len(VEHICLE_NAMES))
+
+
+def test_head_shares_normalise_the_vehicle_scores_over_the_3x3_cells() -> None:
+    from export.crop_cnn import head_shares
+
+    s = np.zeros((1, 9, 5), np.float32)
+    s[0, 4, 1], s[0, 0, 1] = 0.2, 0.6    # car: its best cell is 0.6
+    s[0, 3, 2] = 0.3                     # van 0.3
+    s[0, 5, 0] = 0.9                     # pedestrian: left out
+    shares = head_shares(s.reshape(1, -1), CLASSES)
+    # truck and bus score 0 -> floored at 1e-6 each; car 0.6 and van 0.3 of the sum 0.9 + 2e-6
+    assert shares[0].tolist() == pytest.approx([0.6 / 0.900002, 0.3 / 0.900002, 1e-6 / 0.900002, 1e-6 / 0.900002])
+    assert shares.sum() == pytest.approx(1.0)
