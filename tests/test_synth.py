@@ -175,3 +175,69 @@ def test_unforeseen_os_error_is_one_line(tmp_path: Path, capsys, monkeypatch) ->
     assert run_amot(["synth", tmp_path / "o", "--frames", "2", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"amot: error: {tmp_path / 'o' / 'img1' / '000001.jpg'}: No space left on device"]
+
+
+def _rect(x1: float, y1: float, x2: float, y2: float) -> np.ndarray:
+    return np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], np.float64)
+
+
+def test_drawn_over_counts_the_body_points_under_later_objects() -> None:
+    from amot_cli.synth.render import draw_order, drawn_over
+
+    # A (0,0)-(10,4): its sample points sit at x = 1, 3, 5, 7, 9 and y = 0.4, 1.2, 2, 2.8, 3.6
+    polys = np.stack([_rect(0, 0, 10, 4),        # A, vehicle, drawn first
+                      _rect(5.5, -1, 15, 5),     # B, vehicle drawn after A: covers A's x = 7, 9 columns
+                      _rect(-1, -1, 11, 1.6),    # C, a pedestrian: drawn after every vehicle, covers y = 0.4, 1.2 rows
+                      _rect(900, 900, 910, 904)])  # D, out of view: never drawn
+    upright = np.array([False, False, True, False])
+    order = draw_order(polys, upright, (100, 100))
+    assert order == [0, 1, 2]
+    over = drawn_over(polys, order).reshape(4, 5, 5)      # rows along the width axis, columns along the length
+    expect_a = np.zeros((5, 5), bool)
+    expect_a[:, 3:] = True          # under B
+    expect_a[:2, :] = True          # under C
+    np.testing.assert_array_equal(over[0], expect_a)
+    # B's points at x = 6.45 ... 14.05, y = -0.52 ... 4.52: only those of its first two rows under C
+    # (C spans y <= 1.6 and x <= 11): rows y = -0.52, 0.44 and columns x = 6.45, 8.35, 10.25
+    expect_b = np.zeros((5, 5), bool)
+    expect_b[:2, :3] = True
+    np.testing.assert_array_equal(over[1], expect_b)
+    assert not over[2].any() and not over[3].any()        # nothing after C; D is not drawn
+
+
+def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
+    """The ground truth's visibility agrees with the pixels: a vehicle that the drawing order
+    paints over entirely leaves none of its body colour in the frame, and is flagged too hidden;
+    one that nothing covers shows its body."""
+    from amot_cli.synth.render import BODY_GRID, draw_frame, draw_order, drawn_over
+
+    cfg = get_preset("hard").with_overrides(noise_std=0.0, blur_prob=0.0, illumination_amp=0.0, num_trees=0,
+                                            num_bridges=0)
+    scene = SyntheticScene(cfg, 17)
+    for _ in range(400):
+        f = scene.next_frame(render=False)
+        m = scene._prev_matrix
+        polys, upright = scene._object_polygons(m)
+        over = drawn_over(polys, draw_order(polys, upright, scene.size))
+        hidden = np.flatnonzero(over.all(1) & ~upright)
+        if len(hidden):
+            break
+    else:
+        pytest.fail("no vehicle painted over in 400 frames of hard")
+    i = int(hidden[0])
+    row = np.flatnonzero(f.ids == scene.traffic.ids[i])
+    assert len(row) == 1 and f.visibility[row[0]] == 0.0 < cfg.min_visibility
+    free = int(np.flatnonzero(~over.any(1) & ~upright & (f.ids[:, None] == scene.traffic.ids).any(0))[0])
+    magenta = np.array([255.0, 0.0, 255.0])
+    for j in (i, free):
+        scene.traffic.colour[j], scene.traffic.marking[j] = magenta, -1
+    image, _ = draw_frame(scene, m, polys, upright, np.ones(len(polys), bool))
+    body = np.all(image == magenta.astype(np.uint8), axis=2)
+
+    def body_px(j: int) -> int:
+        x1, y1 = np.floor(polys[j].min(0)).astype(int)
+        x2, y2 = np.ceil(polys[j].max(0)).astype(int)
+        return int(body[max(y1, 0):max(y2, 0), max(x1, 0):max(x2, 0)].sum())
+
+    assert body_px(free) > 0.3 * BODY_GRID.size ** 2          # an uncovered body shows its colour
+    assert body_px(i) <= 2                                     # a covered one: at most an edge pixel

@@ -11,9 +11,13 @@ from numpy.typing import NDArray
 from amot_cli.synth.world import MARKINGS_BGR
 
 VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
-#: bumped whenever the drawing changes, so that caches of rendered scenes know they are stale
-#: (2: each vehicle type its own top-down shape)
-RENDER_VERSION = 2
+#: bumped whenever the drawing or its ground truth changes, so that caches of rendered scenes
+#: know they are stale (2: each vehicle type its own top-down shape; 3: the visibility counts the
+#: objects drawn over an object, not only trees and bridges)
+RENDER_VERSION = 3
+#: body sample points, in half-axis units of each object's drawn quad: a 5 x 5 grid over 80 %
+#: of its length and width, row-major (rows along the width axis), as the occluder test's
+BODY_GRID = np.linspace(-0.8, 0.8, 5)
 
 if TYPE_CHECKING:
     from amot_cli.synth.scene import SyntheticScene
@@ -91,6 +95,41 @@ def _draw_pedestrian(img, poly, colour, marking) -> None:
         r(x1 + w * 0.25, y1 + h * 0.3, x2 - w * 0.25, y1 + h * 0.42, MARKINGS_BGR[marking])
 
 
+def draw_order(polys: NDArray[np.float64], upright: NDArray[np.bool_], size: tuple[int, int]) -> list[int]:
+    """The objects drawn, first to last: the vehicles in view, then the pedestrians in view (each
+    in index order); a later one is painted over an earlier one. polys (N, 4, 2) image px corners;
+    upright (N,) True for pedestrians; size (W, H)."""
+    w, h = size
+    in_view = ((polys[..., 0].max(1) > -5) & (polys[..., 0].min(1) < w + 5)
+               & (polys[..., 1].max(1) > -5) & (polys[..., 1].min(1) < h + 5))
+    return np.flatnonzero(in_view & ~upright).tolist() + np.flatnonzero(in_view & upright).tolist()
+
+
+def drawn_over(polys: NDArray[np.float64], order: list[int]) -> NDArray[np.bool_]:
+    """(N, 25) True where an object's body sample point (``BODY_GRID`` over its quad, row-major)
+    lies inside the quad of an object drawn after it; objects not drawn are all False.
+
+    polys (N, 4, 2) image px corners, in order around each quad; order: ``draw_order``'s. The
+    quads are convex (rotated rectangles), so a point is inside when it is on the same side of
+    all four edges. Shadows are left out."""
+    n = len(polys)
+    out = np.zeros((n, BODY_GRID.size ** 2), bool)
+    if len(order) < 2:
+        return out
+    q = polys[order]                                               # (D, 4, 2), drawing order
+    c = q.mean(1)
+    u, v = (q[:, 1] - q[:, 0]) / 2, (q[:, 3] - q[:, 0]) / 2       # half axes
+    gu, gv = np.meshgrid(BODY_GRID, BODY_GRID)                    # gu along the first axis, per column
+    pts = c[:, None] + gu.ravel()[None, :, None] * u[:, None] + gv.ravel()[None, :, None] * v[:, None]
+    edges = np.roll(q, -1, axis=1) - q                            # (D, 4, 2)
+    rel = pts[:, :, None, None, :] - q[None, None, :, :, :]       # (D points-of, P, D quads, 4, 2)
+    cross = edges[None, None, :, :, 0] * rel[..., 1] - edges[None, None, :, :, 1] * rel[..., 0]
+    inside = (cross >= 0).all(-1) | (cross <= 0).all(-1)          # (D, P, D)
+    later = np.triu(np.ones((len(order), len(order)), bool), k=1)  # [i, j]: j drawn after i
+    out[order] = (inside & later[:, None, :]).any(-1)
+    return out
+
+
 def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[np.float64],
                upright: NDArray[np.bool_], keep: NDArray[np.bool_]) -> tuple[NDArray[np.uint8], int]:
     """Render the (H, W, 3) BGR frame for camera matrix ``m`` (2x3 world->image); also return
@@ -99,10 +138,7 @@ def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[n
     w, h = scene.size
     img = cv2.warpAffine(scene.ground, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     zoom = float(np.hypot(m[0, 0], m[1, 0]))
-    in_view = ((polys[..., 0].max(1) > -5) & (polys[..., 0].min(1) < w + 5)
-               & (polys[..., 1].max(1) > -5) & (polys[..., 1].min(1) < h + 5))
-    order = np.flatnonzero(in_view & ~upright).tolist() + np.flatnonzero(in_view & upright).tolist()
-    for i in order:
+    for i in draw_order(polys, upright, (w, h)):
         if upright[i]:
             _draw_pedestrian(img, polys[i], tr.colour[i], tr.marking[i])
         else:

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amot_cli.synth.presets import SceneConfig
+from amot_cli.synth.render import draw_order, drawn_over
 from amot_cli.synth.traffic import Traffic
 from amot_cli.synth.world import PEDESTRIAN, build_roads, paint_ground, place_occluders
 
@@ -145,7 +146,9 @@ class SyntheticScene:
         return polys, upright
 
     def _annotate(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]):
-        """Boxes clipped to the image, visibility = unoccluded share x inside-image share."""
+        """Boxes clipped to the image, visibility = unoccluded share x inside-image share. A body
+        sample point is occluded under a tree or bridge, or under an object drawn after this one
+        (vehicles cross and queue through each other: what is painted over is not seen)."""
         w, h = self.size
         x1, y1 = polys[..., 0].min(1), polys[..., 1].min(1)
         x2, y2 = polys[..., 0].max(1), polys[..., 1].max(1)
@@ -161,7 +164,8 @@ class SyntheticScene:
         lx = np.where(upright[:, None], gx.ravel()[None] * tr.size_px[:, 0:1], lx)
         ly = np.where(upright[:, None], 0.0 * ly, ly)  # pedestrians: the ground footprint line
         pts = np.stack([tr.pos[:, 0:1] + lx * cos - ly * sin, tr.pos[:, 1:2] + lx * sin + ly * cos], -1)
-        unoccluded = 1.0 - self.occluders.covered(pts).mean(1)
+        hidden = self.occluders.covered(pts) | drawn_over(polys, draw_order(polys, upright, self.size))
+        unoccluded = 1.0 - hidden.mean(1)
         vis = unoccluded * inside
         keep = (inside >= 0.4) & ((cx2 - cx1) >= 2) & ((cy2 - cy1) >= 2)
         boxes = np.stack([cx1, cy1, cx2 - cx1, cy2 - cy1], 1)[keep].astype(np.float32)
