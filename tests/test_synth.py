@@ -209,16 +209,16 @@ def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
     """The ground truth's visibility agrees with the pixels: a vehicle that the drawing order
     paints over entirely leaves none of its body colour in the frame, and is flagged too hidden;
     one that nothing covers shows its body."""
-    from amot_cli.synth.render import BODY_GRID, draw_frame, draw_order, drawn_over
+    from amot_cli.synth.render import BODY_GRID, draw_frame
 
     cfg = get_preset("hard").with_overrides(noise_std=0.0, blur_prob=0.0, illumination_amp=0.0, num_trees=0,
                                             num_bridges=0)
     scene = SyntheticScene(cfg, 17)
     for _ in range(400):
         f = scene.next_frame(render=False)
-        m = scene._prev_matrix
-        polys, upright = scene._object_polygons(m)
-        over = drawn_over(polys, draw_order(polys, upright, scene.size))
+        polys, upright = scene.frame_polygons()
+        static, over = scene.hidden_body_points(polys, upright)
+        assert not static.any()                       # no trees, no bridges
         hidden = np.flatnonzero(over.all(1) & ~upright)
         if len(hidden):
             break
@@ -231,7 +231,7 @@ def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
     magenta = np.array([255.0, 0.0, 255.0])
     for j in (i, free):
         scene.traffic.colour[j], scene.traffic.marking[j] = magenta, -1
-    image, _ = draw_frame(scene, m, polys, upright, np.ones(len(polys), bool))
+    image, _ = draw_frame(scene, scene._prev_matrix, polys, upright, np.ones(len(polys), bool))
     body = np.all(image == magenta.astype(np.uint8), axis=2)
 
     def body_px(j: int) -> int:

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amot_cli.synth.presets import SceneConfig
-from amot_cli.synth.render import draw_order, drawn_over
+from amot_cli.synth.render import BODY_GRID, draw_order, drawn_over
 from amot_cli.synth.traffic import Traffic
 from amot_cli.synth.world import PEDESTRIAN, build_roads, paint_ground, place_occluders
 
@@ -145,6 +145,25 @@ class SyntheticScene:
             np.stack([base[:, 0] - ped_w, base[:, 1]], 1)], 1)
         return polys, upright
 
+    def frame_polygons(self) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """The (N, 4, 2) image-px corners and (N,) upright flags of every agent in the frame that
+        ``next_frame`` last returned (indices as ``self.traffic``'s)."""
+        return self._object_polygons(self._prev_matrix)
+
+    def hidden_body_points(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]
+                           ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Each agent's 5x5 body sample points (``BODY_GRID``, row-major): (N, 25) under a tree or
+        bridge (tested in world coordinates; a pedestrian's points lie on its ground footprint
+        line), and (N, 25) under an object drawn after it (``render.drawn_over``, image px).
+        polys, upright: as ``frame_polygons``."""
+        tr = self.traffic
+        gx, gy = np.meshgrid(BODY_GRID / 2, BODY_GRID / 2)
+        cos, sin = np.cos(tr.heading)[:, None], np.sin(tr.heading)[:, None]
+        lx, ly = gx.ravel()[None] * tr.size_px[:, 0:1], gy.ravel()[None] * tr.size_px[:, 1:2]
+        ly = np.where(upright[:, None], 0.0, ly)  # pedestrians: the ground footprint line
+        pts = np.stack([tr.pos[:, 0:1] + lx * cos - ly * sin, tr.pos[:, 1:2] + lx * sin + ly * cos], -1)
+        return self.occluders.covered(pts), drawn_over(polys, draw_order(polys, upright, self.size))
+
     def _annotate(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]):
         """Boxes clipped to the image, visibility = unoccluded share x inside-image share. A body
         sample point is occluded under a tree or bridge, or under an object drawn after this one
@@ -155,19 +174,10 @@ class SyntheticScene:
         full = (x2 - x1) * (y2 - y1)
         cx1, cy1, cx2, cy2 = np.clip(x1, 0, w), np.clip(y1, 0, h), np.clip(x2, 0, w), np.clip(y2, 0, h)
         inside = np.clip(cx2 - cx1, 0, None) * np.clip(cy2 - cy1, 0, None) / np.maximum(full, 1e-6)
-        # occlusion: 5x5 sample points over each body, tested in world coordinates
-        tr = self.traffic
-        g = np.linspace(-0.4, 0.4, 5)
-        gx, gy = np.meshgrid(g, g)
-        cos, sin = np.cos(tr.heading)[:, None], np.sin(tr.heading)[:, None]
-        lx, ly = gx.ravel()[None] * tr.size_px[:, 0:1], gy.ravel()[None] * tr.size_px[:, 1:2]
-        lx = np.where(upright[:, None], gx.ravel()[None] * tr.size_px[:, 0:1], lx)
-        ly = np.where(upright[:, None], 0.0 * ly, ly)  # pedestrians: the ground footprint line
-        pts = np.stack([tr.pos[:, 0:1] + lx * cos - ly * sin, tr.pos[:, 1:2] + lx * sin + ly * cos], -1)
-        hidden = self.occluders.covered(pts) | drawn_over(polys, draw_order(polys, upright, self.size))
-        unoccluded = 1.0 - hidden.mean(1)
-        vis = unoccluded * inside
+        static, over = self.hidden_body_points(polys, upright)
+        vis = (1.0 - (static | over).mean(1)) * inside
         keep = (inside >= 0.4) & ((cx2 - cx1) >= 2) & ((cy2 - cy1) >= 2)
+        tr = self.traffic
         boxes = np.stack([cx1, cy1, cx2 - cx1, cy2 - cy1], 1)[keep].astype(np.float32)
         return (tr.ids[keep].copy(), boxes, tr.classes[keep].copy(), vis[keep].astype(np.float32), keep)
 
