@@ -111,22 +111,30 @@ def drawn_over(polys: NDArray[np.float64], order: list[int]) -> NDArray[np.bool_
 
     polys (N, 4, 2) image px corners, in order around each quad; order: ``draw_order``'s. The
     quads are convex (rotated rectangles), so a point is inside when it is on the same side of
-    all four edges. Shadows are left out."""
-    n = len(polys)
-    out = np.zeros((n, BODY_GRID.size ** 2), bool)
+    all four edges. Only pairs whose bounding boxes overlap are tested, so the cost follows the
+    overlaps, not the square of the objects in view. Shadows are left out."""
+    out = np.zeros((len(polys), BODY_GRID.size ** 2), bool)
     if len(order) < 2:
         return out
     q = polys[order]                                               # (D, 4, 2), drawing order
-    c = q.mean(1)
-    u, v = (q[:, 1] - q[:, 0]) / 2, (q[:, 3] - q[:, 0]) / 2       # half axes
+    lo, hi = q.min(1), q.max(1)
+    overlap = ((lo[:, None, 0] < hi[None, :, 0]) & (lo[None, :, 0] < hi[:, None, 0])
+               & (lo[:, None, 1] < hi[None, :, 1]) & (lo[None, :, 1] < hi[:, None, 1]))
+    under, over = np.nonzero(np.triu(overlap, k=1))               # pairs: `over` drawn after `under`
+    if not len(under):
+        return out
+    c = q[under].mean(1)
+    u, v = (q[under, 1] - q[under, 0]) / 2, (q[under, 3] - q[under, 0]) / 2   # half axes
     gu, gv = np.meshgrid(BODY_GRID, BODY_GRID)                    # gu along the first axis, per column
     pts = c[:, None] + gu.ravel()[None, :, None] * u[:, None] + gv.ravel()[None, :, None] * v[:, None]
-    edges = np.roll(q, -1, axis=1) - q                            # (D, 4, 2)
-    rel = pts[:, :, None, None, :] - q[None, None, :, :, :]       # (D points-of, P, D quads, 4, 2)
-    cross = edges[None, None, :, :, 0] * rel[..., 1] - edges[None, None, :, :, 1] * rel[..., 0]
-    inside = (cross >= 0).all(-1) | (cross <= 0).all(-1)          # (D, P, D)
-    later = np.triu(np.ones((len(order), len(order)), bool), k=1)  # [i, j]: j drawn after i
-    out[order] = (inside & later[:, None, :]).any(-1)
+    quad = q[over]                                                # (K, 4, 2)
+    edges = np.roll(quad, -1, axis=1) - quad
+    rel = pts[:, :, None, :] - quad[:, None, :, :]                # (K, 25, 4, 2)
+    cross = edges[:, None, :, 0] * rel[..., 1] - edges[:, None, :, 1] * rel[..., 0]
+    inside = (cross >= 0).all(-1) | (cross <= 0).all(-1)          # (K, 25)
+    hidden = np.zeros((len(order), out.shape[1]), np.int32)
+    np.add.at(hidden, under, inside)
+    out[order] = hidden > 0
     return out
 
 
