@@ -197,8 +197,8 @@ def test_drawn_over_counts_the_body_points_under_later_objects() -> None:
     expect_a[:, 3:] = True          # under B
     expect_a[:2, :] = True          # under C
     np.testing.assert_array_equal(over[0], expect_a)
-    # B's points at x = 6.45 ... 14.05, y = -0.52 ... 4.52: only those of its first two rows under C
-    # (C spans y <= 1.6 and x <= 11): rows y = -0.52, 0.44 and columns x = 6.45, 8.35, 10.25
+    # B's points at x = 6.45, 8.35, 10.25, 12.15, 14.05 and y = -0.4, 0.8, 2, 3.2, 4.4: under C
+    # (y <= 1.6, x <= 11) are rows y = -0.4, 0.8 and columns x = 6.45, 8.35, 10.25
     expect_b = np.zeros((5, 5), bool)
     expect_b[:2, :3] = True
     np.testing.assert_array_equal(over[1], expect_b)
@@ -209,7 +209,7 @@ def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
     """The ground truth's visibility agrees with the pixels: a vehicle that the drawing order
     paints over entirely leaves none of its body colour in the frame, and is flagged too hidden;
     one that nothing covers shows its body."""
-    from amot_cli.synth.render import BODY_GRID, draw_frame
+    from amot_cli.synth.render import draw_frame
 
     cfg = get_preset("hard").with_overrides(noise_std=0.0, blur_prob=0.0, illumination_amp=0.0, num_trees=0,
                                             num_bridges=0)
@@ -227,7 +227,10 @@ def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
     i = int(hidden[0])
     row = np.flatnonzero(f.ids == scene.traffic.ids[i])
     assert len(row) == 1 and f.visibility[row[0]] == 0.0 < cfg.min_visibility
-    free = int(np.flatnonzero(~over.any(1) & ~upright & (f.ids[:, None] == scene.traffic.ids).any(0))[0])
+    w, h = scene.size
+    in_image = (polys[..., 0].min(1) >= 0) & (polys[..., 1].min(1) >= 0) & (polys[..., 0].max(1) < w) \
+        & (polys[..., 1].max(1) < h)
+    free = int(np.flatnonzero(~over.any(1) & (scene.traffic.classes == 4) & in_image)[0])   # a car
     magenta = np.array([255.0, 0.0, 255.0])
     for j in (i, free):
         scene.traffic.colour[j], scene.traffic.marking[j] = magenta, -1
@@ -239,5 +242,7 @@ def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
         x2, y2 = np.ceil(polys[j].max(0)).astype(int)
         return int(body[max(y1, 0):max(y2, 0), max(x1, 0):max(x2, 0)].sum())
 
-    assert body_px(free) > 0.3 * BODY_GRID.size ** 2          # an uncovered body shows its colour
-    assert body_px(i) <= 2                                     # a covered one: at most an edge pixel
+    x, y = polys[free, :, 0], polys[free, :, 1]
+    area = 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+    assert body_px(free) > 0.4 * area      # an uncovered car shows its body colour (roof, glass: not)
+    assert body_px(i) <= 2                 # a covered one: at most an edge pixel
