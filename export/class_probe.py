@@ -116,10 +116,18 @@ def vehicle_samples(det: OnnxDetector, sets: list[tuple[str, int, int, int]]):
             yield s, tensor, np.c_[labels, cells, sizes][keep]
 
 
+def cells_3x3(map_chw: NDArray[np.float32], cells_xy: NDArray[np.int64]) -> NDArray[np.float32]:
+    """(M, 9, C) the values of the 3x3 cells around each of ``cells_xy`` (M, 2) x, y cells (each
+    at least one cell inside ``map_chw`` (C, H, W)); cell-major, row by row, the centre at 4."""
+    d = np.arange(-1, 2)
+    ys = cells_xy[:, 1, None, None] + d[None, :, None]
+    xs = cells_xy[:, 0, None, None] + d[None, None, :]
+    return map_chw[:, ys, xs].reshape(map_chw.shape[0], len(cells_xy), 9).transpose(1, 2, 0)
+
+
 def collect(model: torch.nn.Module, det: OnnxDetector, sets: list[tuple[str, int, int, int]], threads: int) -> Samples:
     """Every evaluated vehicle of ``sets`` as one sample (see the module docstring); ``det``
     (the same file) gives only the runtime's letterbox."""
-    k = len(det.meta.classes)
     store: dict = {}
     hook = model.trunk.register_forward_hook(lambda _m, _i, out: store.__setitem__("trunk", out))
     rows, head, trunk, set_ids = [], [], [], []
@@ -128,12 +136,11 @@ def collect(model: torch.nn.Module, det: OnnxDetector, sets: list[tuple[str, int
         with torch.no_grad():
             hm = model(torch.from_numpy(tensor))["hm"][0].numpy()      # (K, H/4, W/4)
         feat = store["trunk"][0].numpy()                               # (C, H/4, W/4)
-        for row in samples:
-            cx, cy = int(row[1]), int(row[2])
-            head.append(hm[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(k, 9).T.reshape(-1))
-            trunk.append(feat[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(feat.shape[0], 9).T)
-            rows.append(row)
-            set_ids.append(s)
+        cells = samples[:, 1:3].astype(np.int64)
+        head += list(cells_3x3(hm, cells).reshape(len(samples), -1))
+        trunk += list(cells_3x3(feat, cells))
+        rows += list(samples)
+        set_ids += [s] * len(samples)
     hook.remove()
     if not rows:
         raise SystemExit("no evaluated vehicles in the scenes given")

@@ -34,7 +34,8 @@ from torch import nn
 from torch.utils.data import DataLoader, IterableDataset
 
 from amot_cli.detect.onnx_model import OnnxDetector
-from export.class_probe import VEHICLE_NAMES, head_decision, parse_set, scores, vehicle_samples, write_outputs
+from export.class_probe import (VEHICLE_NAMES, cells_3x3, head_decision, parse_set, scores, vehicle_samples,
+                                write_outputs)
 
 CROP_PX = 48           # crop side in network-input px (12 stride-4 cells)
 CAR_KEEP = 0.35        # share of car samples kept for training
@@ -123,7 +124,7 @@ def evaluate(cnn: nn.Module, model_path: Path, test_sets, threads: int) -> dict:
     and the two combined (the CNN's log-probabilities plus the log of ``head_shares``): if the
     combination beats both, the crop carries what the trunk does not use."""
     det = OnnxDetector(model_path, threads=threads)
-    k = len(det.meta.classes)
+    classes = list(det.meta.classes)
     out: dict = {}
     for s, name in enumerate(":".join(map(str, t)) for t in test_sets):
         rows, cnn_logp, head_logits = [], [], []
@@ -133,8 +134,7 @@ def evaluate(cnn: nn.Module, model_path: Path, test_sets, threads: int) -> dict:
             with torch.no_grad():
                 cnn_logp.append(torch.log_softmax(cnn(torch.from_numpy(crops(tensor, samples))), 1).numpy())
             hm = det.run(tensor)["hm"][0]     # scores: they order as the logits do
-            head_logits += [hm[:, int(cy) - 1:int(cy) + 2, int(cx) - 1:int(cx) + 2].reshape(k, 9).T.reshape(-1)
-                            for cx, cy in samples[:, 1:3]]
+            head_logits += list(cells_3x3(hm, samples[:, 1:3].astype(np.int64)).reshape(len(samples), -1))
             rows.append(samples)
         if not rows:
             raise SystemExit(f"{name}: no evaluated vehicles in these scenes")
@@ -142,10 +142,9 @@ def evaluate(cnn: nn.Module, model_path: Path, test_sets, threads: int) -> dict:
         y, sizes = table[:, 0].astype(np.int64), table[:, 3].astype(np.float32)
         head_scores = np.asarray(head_logits, np.float32)
         logp = np.concatenate(cnn_logp)
-        out[name] = {"head": scores(head_decision(head_scores, list(det.meta.classes)), y, sizes),
+        out[name] = {"head": scores(head_decision(head_scores, classes), y, sizes),
                      "crop cnn": scores(logp.argmax(1), y, sizes),
-                     "head + crop cnn": scores((logp + np.log(head_shares(head_scores, list(det.meta.classes)))).argmax(1),
-                                               y, sizes)}
+                     "head + crop cnn": scores((logp + np.log(head_shares(head_scores, classes))).argmax(1), y, sizes)}
     return out
 
 

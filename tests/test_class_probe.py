@@ -128,3 +128,13 @@ def test_head_shares_normalise_the_vehicle_scores_over_the_3x3_cells() -> None:
     # truck and bus score 0 -> floored at 1e-6 each; car 0.6 and van 0.3 of the sum 0.9 + 2e-6
     assert shares[0].tolist() == pytest.approx([0.6 / 0.900002, 0.3 / 0.900002, 1e-6 / 0.900002, 1e-6 / 0.900002])
     assert shares.sum() == pytest.approx(1.0)
+
+
+def test_cells_3x3_are_the_neighbourhood_row_by_row() -> None:
+    from export.class_probe import cells_3x3
+
+    m = np.arange(2 * 4 * 5, dtype=np.float32).reshape(2, 4, 5)   # value = c * 20 + y * 5 + x
+    out = cells_3x3(m, np.array([[1, 1], [3, 2]]))
+    assert out.shape == (2, 9, 2)
+    assert out[0, :, 0].tolist() == [0, 1, 2, 5, 6, 7, 10, 11, 12]   # around (x 1, y 1), channel 0
+    assert out[1, 4].tolist() == [13, 33]                             # centre (x 3, y 2), both channels

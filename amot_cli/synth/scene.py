@@ -39,6 +39,16 @@ class SynthFrame:
     motion_blur_px: int = 0
 
 
+def inside_share(polys: NDArray[np.float64], size: tuple[int, int]) -> NDArray[np.float64]:
+    """(N,) the share of each object's bounding box (of ``polys`` (N, 4, 2) image px corners)
+    inside the (W, H) image."""
+    w, h = size
+    x1, y1 = polys[..., 0].min(1), polys[..., 1].min(1)
+    x2, y2 = polys[..., 0].max(1), polys[..., 1].max(1)
+    cx1, cy1, cx2, cy2 = np.clip(x1, 0, w), np.clip(y1, 0, h), np.clip(x2, 0, w), np.clip(y2, 0, h)
+    return np.clip(cx2 - cx1, 0, None) * np.clip(cy2 - cy1, 0, None) / np.maximum((x2 - x1) * (y2 - y1), 1e-6)
+
+
 class SyntheticScene:
     """A sequence generator. ``size`` is (width, height) in pixels."""
 
@@ -169,11 +179,9 @@ class SyntheticScene:
         sample point is occluded under a tree or bridge, or under an object drawn after this one
         (vehicles cross and queue through each other: what is painted over is not seen)."""
         w, h = self.size
-        x1, y1 = polys[..., 0].min(1), polys[..., 1].min(1)
-        x2, y2 = polys[..., 0].max(1), polys[..., 1].max(1)
-        full = (x2 - x1) * (y2 - y1)
-        cx1, cy1, cx2, cy2 = np.clip(x1, 0, w), np.clip(y1, 0, h), np.clip(x2, 0, w), np.clip(y2, 0, h)
-        inside = np.clip(cx2 - cx1, 0, None) * np.clip(cy2 - cy1, 0, None) / np.maximum(full, 1e-6)
+        cx1, cy1 = np.clip(polys[..., 0].min(1), 0, w), np.clip(polys[..., 1].min(1), 0, h)
+        cx2, cy2 = np.clip(polys[..., 0].max(1), 0, w), np.clip(polys[..., 1].max(1), 0, h)
+        inside = inside_share(polys, self.size)
         static, over = self.hidden_body_points(polys, upright)
         vis = (1.0 - (static | over).mean(1)) * inside
         keep = (inside >= 0.4) & ((cx2 - cx1) >= 2) & ((cy2 - cy1) >= 2)

@@ -23,7 +23,8 @@ sys.path.insert(0, str(REPO))
 from amot_cli.detect.model_meta import VISDRONE_NAME  # noqa: E402
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
 from benchmarks.detection_ap import evaluated, scene_frames  # noqa: E402
-from export.class_probe import VEHICLE_NAMES, head_decision  # noqa: E402
+from amot_cli.synth.scene import inside_share  # noqa: E402
+from export.class_probe import VEHICLE_NAMES, cells_3x3, head_decision  # noqa: E402
 
 SETS = (("hard", 3000, 10, 40), ("hard", 12000, 10, 40), ("uav", 11000, 3, 80), ("uav", 12000, 3, 80))
 BINS = ((0.0, 0.0), (0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.0))   # (lo, hi]; the first: exactly 0
@@ -31,7 +32,6 @@ BINS = ((0.0, 0.0), (0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.0))   # (lo,
 
 def rows_of(det: OnnxDetector, spec):
     classes = list(det.meta.classes)
-    k = len(classes)
     vehicle = {VISDRONE_NAME[c]: c for c in det.meta.category_ids}
     wanted = {vehicle[n]: i for i, n in enumerate(VEHICLE_NAMES)}
     hh, ww = det.input_hw[0] // 4, det.input_hw[1] // 4
@@ -44,20 +44,14 @@ def rows_of(det: OnnxDetector, spec):
         agents = np.array([index[int(i)] for i in f.ids[g]], np.int64)
         if not len(agents):
             continue
-        x1, y1 = polys[agents, :, 0].min(1), polys[agents, :, 1].min(1)
-        x2, y2 = polys[agents, :, 0].max(1), polys[agents, :, 1].max(1)
-        w, h = scene.size
-        inside = ((np.clip(x2, 0, w) - np.clip(x1, 0, w)) * (np.clip(y2, 0, h) - np.clip(y1, 0, h))
-                  / np.maximum((x2 - x1) * (y2 - y1), 1e-6))
-        old_vis = (1.0 - static[agents].mean(1)) * inside
+        old_vis = (1.0 - static[agents].mean(1)) * inside_share(polys[agents], scene.size)
         cells = np.floor(((gt_xyxy[:, :2] + gt_xyxy[:, 2:]) / 2.0 * lb.ratio + (lb.pad_x, lb.pad_y)) / 4.0).astype(int)
         keep = ((old_vis >= scene.cfg.min_visibility) & np.isin(f.classes[g], list(wanted))
                 & (cells[:, 0] >= 1) & (cells[:, 0] < ww - 1) & (cells[:, 1] >= 1) & (cells[:, 1] < hh - 1))
         if not keep.any():
             continue
         hm = det.run(tensor)["hm"][0]
-        logits = np.array([hm[:, cy - 1:cy + 2, cx - 1:cx + 2].reshape(k, 9).T.reshape(-1) for cx, cy in cells[keep]],
-                          np.float32)
+        logits = cells_3x3(hm, cells[keep]).reshape(int(keep.sum()), -1)
         labels = np.array([wanted[int(c)] for c in f.classes[g][keep]])
         yield from zip(labels, head_decision(logits, classes), over[agents[keep]].mean(1),
                        f.visibility[g][keep] >= scene.cfg.min_visibility)
