@@ -53,10 +53,14 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def clips(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A synth clip with its ground truth beside it (clip.mp4 + clip.gt.txt), and broken ones."""
     root = tmp_path_factory.mktemp("clips")
-    write_sequences(root / "seqs", 1, 12, seed=6, preset="uav", size=(320, 192), video=True)
-    seq = root / "seqs" / "synth-uav-s6-00"
-    (root / "seqs" / "synth-uav-s6-00.mp4").rename(root / "clip.mp4")
+    write_sequences(root / "seqs", 1, 12, seed=12, preset="uav", size=(320, 192), video=True)
+    seq = root / "seqs" / "synth-uav-s12-00"
+    (root / "seqs" / "synth-uav-s12-00.mp4").rename(root / "clip.mp4")
     (root / "clip.gt.txt").write_bytes((seq / "gt" / "gt.txt").read_bytes())
+    gt = np.loadtxt(root / "clip.gt.txt", delimiter=",")
+    # trees cover most of so small a world: the clip must keep pedestrians (what --format mot
+    # evaluates) that are visible enough to be evaluated
+    assert ((gt[:, 6] == 1) & (gt[:, 7] == 1)).sum() >= 20
     rng = np.random.default_rng(1)
     writer = H264Writer(root / "full.mp4", 25.0)
     for _ in range(30):

@@ -208,32 +208,34 @@ def test_drawn_over_counts_the_body_points_under_later_objects() -> None:
 def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
     """The ground truth's visibility agrees with the pixels: a vehicle that the drawing order
     paints over entirely leaves none of its body colour in the frame, and is flagged too hidden;
-    one that nothing covers shows its body."""
+    one that nothing covers shows its body. The traffic no longer lets vehicles drive through
+    each other, so a bus is put over a car by hand."""
     from amot_cli.synth.render import draw_frame
 
     cfg = get_preset("hard").with_overrides(noise_std=0.0, blur_prob=0.0, illumination_amp=0.0, num_trees=0,
                                             num_bridges=0)
     scene = SyntheticScene(cfg, 17)
-    for _ in range(400):
-        f = scene.next_frame(render=False)
-        polys, upright = scene.frame_polygons()
-        static, over = scene.hidden_body_points(polys, upright)
-        assert not static.any()                       # no trees, no bridges
-        hidden = np.flatnonzero(over.all(1) & ~upright)
-        if len(hidden):
-            break
-    else:
-        pytest.fail("no vehicle painted over in 400 frames of hard")
-    i = int(hidden[0])
-    row = np.flatnonzero(f.ids == scene.traffic.ids[i])
-    assert len(row) == 1 and f.visibility[row[0]] == 0.0 < cfg.min_visibility
+    tr = scene.traffic
+    for _ in range(5):
+        scene.next_frame(render=False)
+    polys, upright = scene.frame_polygons()
     w, h = scene.size
     in_image = (polys[..., 0].min(1) >= 0) & (polys[..., 1].min(1) >= 0) & (polys[..., 0].max(1) < w) \
         & (polys[..., 1].max(1) < h)
-    free = int(np.flatnonzero(~over.any(1) & (scene.traffic.classes == 4) & in_image)[0])   # a car
+    static, over = scene.hidden_body_points(polys, upright)
+    assert not static.any()                           # no trees, no bridges
+    cars = np.flatnonzero(~over.any(1) & (tr.classes == 4) & in_image)
+    i, free = int(cars[0]), int(cars[-1])
+    j = int(np.flatnonzero((tr.classes == 9) & (np.arange(len(tr.ids)) > i))[0])   # a bus, drawn after car i
+    tr.pos[j], tr.heading[j] = tr.pos[i], tr.heading[i]
+    polys, upright = scene.frame_polygons()
+    ids, _, _, vis, _ = scene._annotate(polys, upright)
+    static, over = scene.hidden_body_points(polys, upright)
+    assert over[i].all() and not over[free].any()
+    assert vis[ids == tr.ids[i]].tolist() == [0.0] and 0.0 < cfg.min_visibility
     magenta = np.array([255.0, 0.0, 255.0])
-    for j in (i, free):
-        scene.traffic.colour[j], scene.traffic.marking[j] = magenta, -1
+    for k in (i, free):
+        tr.colour[k], tr.marking[k] = magenta, -1
     image, _ = draw_frame(scene, scene._prev_matrix, polys, upright, np.ones(len(polys), bool))
     body = np.all(image == magenta.astype(np.uint8), axis=2)
 

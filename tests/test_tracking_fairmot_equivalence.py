@@ -49,7 +49,7 @@ LIST_QUIRKS = ("refound_after_expiry", "lost_again_dropped")
 
 
 @pytest.mark.parametrize("seed, preset, per_class, frames, events", [
-    (11, "uav", False, 120, BOOKKEEPING), (13, "hard", True, 60, BOOKKEEPING + LIST_QUIRKS)])
+    (11, "uav", False, 120, BOOKKEEPING), (14, "hard", True, 60, BOOKKEEPING + LIST_QUIRKS)])
 def test_fairmot_preset_gives_fairmots_ids_frame_by_frame(seed, preset, per_class, frames,
                                                           events):
     scene = _scene(seed, preset, frames)

@@ -13,8 +13,9 @@ from amot_cli.synth.world import MARKINGS_BGR
 VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
 #: bumped whenever the drawing or its ground truth changes, so that caches of rendered scenes
 #: know they are stale (2: each vehicle type its own top-down shape; 3: the visibility counts the
-#: objects drawn over an object, not only trees and bridges)
-RENDER_VERSION = 3
+#: objects drawn over an object, not only trees and bridges; 4: vehicles no longer drive through
+#: each other: they brake for the body ahead in their path and give way at intersections)
+RENDER_VERSION = 4
 #: body sample points, in half-axis units of each object's drawn quad: a 5 x 5 grid over 80 %
 #: of its length and width, row-major (rows along the width axis), as the occluder test's
 BODY_GRID = np.linspace(-0.8, 0.8, 5)

@@ -1,7 +1,12 @@
-"""Agents of the synthetic world: spawning, lane following, turns, stops, car following.
+"""Agents of the synthetic world: spawning, lane following, turns, stops, car following and
+giving way at intersections.
 
 Vehicles drive on the right-hand lanes of the road grid, pedestrians walk on the sidewalks;
-both turn at intersections. Units: world px and frames.
+both turn at intersections. An agent keeps a gap to the body ahead in its path that it can
+still brake in, and never moves into it; a vehicle waits before an intersection that crossing
+traffic is in. So vehicles seldom drive through each other, as they did before renderer version
+4 (on `hard`, about one vehicle in four overlapped another, mostly queueing into the one ahead
+or crossing an intersection). Units: world px and frames.
 """
 from __future__ import annotations
 
@@ -11,6 +16,20 @@ from numpy.typing import NDArray
 from amot_cli.synth.presets import SceneConfig
 from amot_cli.synth.world import (DIRS, MARKINGS_BGR, PALETTE_BGR, PEDESTRIAN, PEDESTRIAN_SIZE_M,
                                   VEHICLE_TYPES, RoadGrid, pick_road)
+
+#: acceleration in m/s per frame (vehicles, pedestrians); braking is twice it
+_ACCEL_M_S_PER_FRAME = (0.12, 0.5)
+#: the gap, m, an agent keeps behind the one ahead (vehicles, pedestrians) and before a stop line
+_GAP_M = (1.5, 0.4)
+_STOP_LINE_M = 1.0
+
+
+def safe_speed(room_px: NDArray[np.float64], brake_px: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The highest speed (px/frame) from which braking by ``brake_px`` px/frame each frame stops
+    within ``room_px`` (speed is updated before the move, so the frames cover v + (v - b) + ...,
+    about v^2/(2b) + v/2); 0 where the room is negative. Arrays of one shape."""
+    room = np.maximum(room_px, 0.0)
+    return 0.5 * (np.sqrt(brake_px * brake_px + 8.0 * brake_px * room) - brake_px)
 
 
 class Traffic:
@@ -30,37 +49,26 @@ class Traffic:
         self.speed = np.zeros(n)
         self.cur_speed = np.zeros(n)
         self.stop_left = np.zeros(n, np.int64)
+        self.held = np.zeros(n, np.int64)    # frames in a row a crossing body held the agent
         self.heading = np.zeros(n)
         self.size_px = np.zeros((n, 2))
         self.colour = np.zeros((n, 3))
         self.marking = np.full(n, -1, np.int64)
         self.marking_pos = np.zeros(n)
         self.static = np.zeros(n, bool)
+        self.placed = np.zeros(n, bool)       # agents already put in the world (spawn checks these)
         for i in range(n):
             self._spawn(i, pedestrian=i >= cfg.num_vehicles, anywhere=True)
         self._add_parked(parking_xyxy)
 
     # ------------------------------------------------------------------ spawning
     def _spawn(self, i: int, pedestrian: bool, anywhere: bool) -> None:
-        cfg, rng, roads = self.cfg, self.rng, self.roads
-        w, h = self.world_wh
-        centre, lanes, horizontal = pick_road(roads, rng)
-        forward = bool(rng.integers(2))
-        offsets = roads.lane_offsets(lanes, pedestrian)
-        off = float(rng.choice(offsets))
-        # driving on the right: +x (E) uses +y side; +y (S) uses -x side
-        if horizontal:
-            d = 0 if forward else 1
-            lane = centre + (off if forward else -off)
-            length = w
-        else:
-            d = 2 if forward else 3
-            lane = centre + (-off if forward else off)
-            length = h
-        along = rng.uniform(0, length) if anywhere else (0.0 if forward else float(length))
-        self.pos[i] = (along, lane) if horizontal else (lane, along)
-        self.lane_off[i] = lane
-        self.dir_idx[i] = d
+        self._set_identity(i, pedestrian)
+        self._place(i, pedestrian, anywhere)
+
+    def _set_identity(self, i: int, pedestrian: bool) -> None:
+        """A new id, class, size, speed, colour and marking for agent ``i``."""
+        cfg, rng = self.cfg, self.rng
         self.ids[i] = self.next_id
         self.next_id += 1
         ppm, per_frame = cfg.px_per_m, cfg.px_per_m / self.fps
@@ -78,17 +86,68 @@ class Traffic:
             self.speed[i] = rng.uniform(*cfg.vehicle_speed_m_s) * per_frame * (0.7 if cat in (6, 9) else 1.0)
             self.size_px[i] = np.array([length_m, width_m]) * ppm * rng.uniform(0.92, 1.08)
         self.cur_speed[i] = self.speed[i]
-        self.stop_left[i] = 0
-        self.heading[i] = np.arctan2(DIRS[d, 1], DIRS[d, 0])
+        self.stop_left[i] = self.held[i] = 0
         weights = 1.0 / (1.0 + np.arange(len(self.palette)))  # common colours dominate
         base = self.palette[rng.choice(len(self.palette), p=weights / weights.sum())]
         self.colour[i] = np.clip(base + rng.normal(0, 6, 3), 0, 255)
         self.marking[i] = int(rng.integers(len(MARKINGS_BGR))) if rng.random() < cfg.marking_prob else -1
         self.marking_pos[i] = rng.uniform(-0.35, 0.35)
 
+    def _place(self, i: int, pedestrian: bool, anywhere: bool, tries: int = 30) -> None:
+        """Put agent ``i`` on a random lane (``anywhere``: at a random point along it, else where
+        the lane enters the world), at a spot clear of the agents in that lane and, for a vehicle
+        placed anywhere, outside the intersections. Where ``tries`` random spots are all taken (a
+        world too small for its agents), the agent waits outside the world and tries again next
+        frame as a new one."""
+        roads, rng = self.roads, self.rng
+        w, h = self.world_wh
+        for _ in range(tries):
+            centre, lanes, horizontal = pick_road(roads, rng)
+            forward = bool(rng.integers(2))
+            off = float(rng.choice(roads.lane_offsets(lanes, pedestrian)))
+            # driving on the right: +x (E) uses +y side; +y (S) uses -x side
+            if horizontal:
+                d, lane, length = (0 if forward else 1), centre + (off if forward else -off), w
+            else:
+                d, lane, length = (2 if forward else 3), centre + (-off if forward else off), h
+            along = rng.uniform(0, length) if anywhere else (0.0 if forward else float(length))
+            xy = (along, lane) if horizontal else (lane, along)
+            if self._spot_is_clear(i, np.array(xy), d, check_zones=anywhere and not pedestrian):
+                break
+        else:
+            xy = (-1e6, -1e6)                  # waiting: out of every view and every lane
+        self.pos[i] = xy
+        self.lane_off[i] = lane
+        self.dir_idx[i] = d
+        self.heading[i] = np.arctan2(DIRS[d, 1], DIRS[d, 0])
+        self.placed[i] = True
+
+    def _spot_is_clear(self, i: int, xy: NDArray[np.float64], d: int, check_zones: bool) -> bool:
+        """Whether agent ``i`` at ``xy`` (world px) heading ``d`` keeps its gap to every placed
+        moving agent of its lane and kind, and (``check_zones``) stands outside every crossing."""
+        axis = 0 if d < 2 else 1
+        half = self.size_px[i, 0] / 2
+        ped = self.classes == PEDESTRIAN
+        kind = int(ped[i])
+        others = self.placed & ~self.static & (self.dir_idx == d) & (ped == ped[i])
+        others[i] = False
+        near = others & (np.abs(self.pos[:, 1 - axis] - xy[1 - axis]) < self.roads.lane_px * 0.4)
+        need = half + self.size_px[:, 0] / 2 + _GAP_M[kind] * self.cfg.px_per_m
+        if np.any(near & (np.abs(self.pos[:, axis] - xy[axis]) < need)):
+            return False
+        if check_zones:
+            crossing = self.roads.v_roads if axis == 0 else self.roads.h_roads
+            for centre, lanes in crossing:
+                reach = self.roads.half_width(lanes) + self.roads.sidewalk_px + half
+                if abs(xy[axis] - centre) < reach:
+                    return False
+        return True
+
     def _add_parked(self, parking_xyxy: NDArray[np.float64]) -> None:
-        """Rows of parked cars filling each parking lot (static, annotated as targets)."""
-        ppm = self.cfg.px_per_m
+        """Rows of parked cars filling each parking lot (static, annotated as targets). A lot may
+        reach across a road or another lot: no car is parked on a road, or on a taken slot."""
+        ppm, roads = self.cfg.px_per_m, self.roads
+        taken: set[tuple[float, float]] = set()
         for x1, y1, x2, y2 in parking_xyxy:
             xs = np.arange(x1 + 1.5 * ppm, x2 - 1.5 * ppm, 3.0 * ppm)
             ys = np.arange(y1 + 3 * ppm, y2 - 3 * ppm, 6.0 * ppm)
@@ -96,39 +155,74 @@ class Traffic:
                 for x in xs:
                     if self.rng.random() < 0.25:
                         continue
+                    on_road = any(abs(x - c) < roads.half_width(k) + roads.sidewalk_px + 1.5 * ppm
+                                  for c, k in roads.v_roads) or any(
+                        abs(y - c) < roads.half_width(k) + roads.sidewalk_px + 3 * ppm for c, k in roads.h_roads)
+                    slot = (round(x / (3 * ppm)), round(y / (6 * ppm)))
+                    if on_road or any(abs(slot[0] - a) < 1 and abs(slot[1] - b) < 1 for a, b in taken):
+                        continue
+                    taken.add(slot)
                     self._append_static(x, y)
 
     def _append_static(self, x: float, y: float) -> None:
         i = len(self.ids)
         arrays = ("ids", "classes", "pos", "dir_idx", "lane_off", "speed", "cur_speed",
-                  "stop_left", "heading", "size_px", "colour", "marking", "marking_pos", "static")
+                  "stop_left", "held", "heading", "size_px", "colour", "marking", "marking_pos", "static",
+                  "placed")
         for name in arrays:
             a = getattr(self, name)
             setattr(self, name, np.concatenate([a, np.zeros((1,) + a.shape[1:], a.dtype)]))
-        self._spawn(i, pedestrian=False, anywhere=True)
+        self._set_identity(i, pedestrian=False)
         self.classes[i] = 4
         self.size_px[i] = np.array([4.5, 1.9]) * self.cfg.px_per_m * self.rng.uniform(0.95, 1.05)
         self.pos[i] = (x, y)
         self.heading[i] = np.pi / 2 + (np.pi if self.rng.random() < 0.5 else 0.0)
         self.speed[i] = self.cur_speed[i] = 0.0
-        self.static[i] = True
+        self.static[i] = self.placed[i] = True
 
     # ------------------------------------------------------------------ motion
     def step(self) -> None:
         """Advance every moving agent by one frame."""
         cfg, rng = self.cfg, self.rng
+        n = len(self.ids)
         moving = ~self.static
-        vehicles = moving & (self.classes != PEDESTRIAN)
-        # start / continue stops
-        starts = vehicles & (self.stop_left == 0) & (rng.random(len(self.ids)) < cfg.stop_prob_per_s / self.fps)
+        ped = self.classes == PEDESTRIAN
+        vehicles = moving & ~ped
+        kind = ped.astype(np.int64)
+        accel = np.array(_ACCEL_M_S_PER_FRAME)[kind] * cfg.px_per_m / self.fps
+        brake = 2.0 * accel
+        # bumper to the body ahead, px; an agent that crossing traffic has held for 2 s (a gridlock
+        # of turning traffic, a stream that leaves no gap) stops waiting for it until none holds it
+        lead, room_to_lead, lead_speed, held = self._leaders(impatient=self.held > 2 * self.fps)
+        has_lead = lead >= 0
+        line_gap, exit_along, give_way, in_zone = self._next_crossing()
+        # start / continue stops (never inside an intersection)
+        starts = vehicles & ~in_zone & (self.stop_left == 0) & (rng.random(n) < cfg.stop_prob_per_s / self.fps)
         lo, hi = (int(v * self.fps) for v in cfg.stop_duration_s)
         self.stop_left[starts] = rng.integers(lo, hi + 1, int(starts.sum()))
+        # follow: keep a gap from which both could brake to a stop
+        keep = room_to_lead - np.array(_GAP_M)[kind] * cfg.px_per_m
+        follow = np.where(has_lead, safe_speed(keep + lead_speed ** 2 / (2 * brake), brake), np.inf)
+        # stop before a crossing that a vehicle moving across is in (first in, first through), or
+        # whose far side the queue ahead (under 1 m/s) leaves no room on
+        beyond = np.full(n, np.inf)                                   # room past the crossing
+        m = has_lead & np.isfinite(exit_along)
+        beyond[m] = room_to_lead[m] + self.size_px[m, 0] / 2 - exit_along[m]
+        blocked = vehicles & (lead_speed < cfg.px_per_m / self.fps) \
+            & (beyond < self.size_px[:, 0] + _GAP_M[0] * cfg.px_per_m)
+        stopping = self.cur_speed ** 2 / (2 * brake) + self.cur_speed / 2
+        slack = _STOP_LINE_M * cfg.px_per_m + self.cur_speed     # it may stop past the line, not in the crossing
+        impatient = self.held > 2 * self.fps
+        must_stop = ((vehicles & give_way & ~impatient) | blocked) & (stopping <= np.maximum(line_gap, 0.0) + slack)  # else it is committed
+        signal = np.where(must_stop, safe_speed(line_gap, brake), np.inf)
         target = np.where(self.stop_left > 0, 0.0, self.speed)
-        target = np.minimum(target, self._follow_limit())
-        accel = np.where(self.classes == PEDESTRIAN, 0.5, 0.12) * self.cfg.px_per_m / self.fps
-        self.cur_speed += np.clip(target - self.cur_speed, -2 * accel, accel)
-        self.cur_speed = np.maximum(self.cur_speed, 0.0)
+        target = np.minimum(target, np.minimum(follow, signal))
+        self.cur_speed += np.clip(target - self.cur_speed, -brake, accel)
+        # never into the agent ahead, whatever the braking
+        room = np.where(has_lead, room_to_lead - 0.3 * cfg.px_per_m, np.inf)
+        self.cur_speed = np.clip(self.cur_speed, 0.0, np.maximum(room, 0.0))
         self.stop_left = np.maximum(self.stop_left - 1, 0)
+        self.held = np.where(held | (give_way & (self.cur_speed == 0)), self.held + 1, 0)
         old = self.pos.copy()
         self.pos[moving] += DIRS[self.dir_idx[moving]] * self.cur_speed[moving, None]
         for i in np.flatnonzero(moving):
@@ -141,22 +235,102 @@ class Traffic:
         gone = moving & ((self.pos[:, 0] < -50) | (self.pos[:, 0] > w + 50)
                          | (self.pos[:, 1] < -50) | (self.pos[:, 1] > h + 50))
         for i in np.flatnonzero(gone):
-            self._spawn(i, pedestrian=self.classes[i] == PEDESTRIAN, anywhere=False)
+            self._spawn(i, pedestrian=bool(ped[i]), anywhere=False)
 
-    def _follow_limit(self) -> NDArray[np.float64]:
-        """Speed cap (px/frame) that keeps each agent a safe gap behind the one ahead in its lane."""
+    def _along(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(N,) position along each agent's travel direction and (N,) across it, world px."""
         n = len(self.ids)
         axis = np.where(self.dir_idx < 2, 0, 1)
         sign = np.where(self.dir_idx % 2 == 0, 1.0, -1.0)
-        along = self.pos[np.arange(n), axis] * sign
-        lateral = self.pos[np.arange(n), 1 - axis]
-        same_lane = ((self.dir_idx[:, None] == self.dir_idx[None, :])
-                     & (np.abs(lateral[:, None] - lateral[None, :]) < self.roads.lane_px * 0.4))
-        gap = along[None, :] - along[:, None]  # [i, j] distance from i forward to j
-        need = 0.5 * (self.size_px[:, None, 0] + self.size_px[None, :, 0]) + self.cfg.px_per_m * 1.5
-        ahead = same_lane & (gap > 0) & ~np.eye(n, dtype=bool) & (self.classes[:, None] != PEDESTRIAN)
-        free = np.where(ahead, gap - need, np.inf).min(axis=1)
-        return np.clip(free * 0.5, 0.0, None)
+        return self.pos[np.arange(n), axis] * sign, self.pos[np.arange(n), 1 - axis]
+
+    def _leaders(self, impatient: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                                                              NDArray[np.float64], NDArray[np.bool_]]:
+        """For each agent, the nearest moving agent of its kind (vehicle, pedestrian) whose body
+        lies across its path ahead: (N,) its index (-1: none), (N,) the room from the agent's
+        front to that body's near edge, px (inf: none), and (N,) that body's speed along the
+        agent's direction, px/frame (0 unless it drives the same way). Crossing or turning bodies
+        count, but only once clear of the agent: two that already overlap across each other must
+        not hold each other still; ``impatient`` (N,) agents heed only those driving their way.
+        Also (N,) whether a crossing body within 2 m holds the agent (impatient or not).
+        Footprints: a vehicle's length x width, a pedestrian's width squared."""
+        n = len(self.ids)
+        ped = self.classes == PEDESTRIAN
+        axis = np.where(self.dir_idx < 2, 0, 1)
+        sign = np.where(self.dir_idx % 2 == 0, 1.0, -1.0)
+        rows = np.arange(n)
+        along = self.pos[rows, axis] * sign
+        lateral = self.pos[rows, 1 - axis]
+        other_along = self.pos[:, axis].T * sign[:, None]            # [i, j]: j in i's frame
+        other_lateral = self.pos[:, 1 - axis].T
+        length = self.size_px[:, 0]
+        width = np.where(ped, self.size_px[:, 0], self.size_px[:, 1])
+        travel = np.arctan2(DIRS[self.dir_idx, 1], DIRS[self.dir_idx, 0])
+        rel = self.heading[None, :] - travel[:, None]
+        c, s = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+        ext_along = 0.5 * (c * length[None] + s * width[None])
+        ext_across = 0.5 * (s * length[None] + c * width[None])
+        room = other_along - ext_along - (along + length / 2)[:, None]
+        same_dir = self.dir_idx[:, None] == self.dir_idx[None, :]
+        in_path = ((np.abs(other_lateral - lateral[:, None]) < ext_across + width[:, None] / 2)
+                   & (other_along > along[:, None]) & (ped[:, None] == ped[None, :])
+                   & ~self.static[None, :] & ~self.static[:, None] & ~np.eye(n, dtype=bool))
+        crossing = np.where(in_path & ~same_dir & (room >= 0), room, np.inf).min(axis=1)
+        room = np.where(in_path & (same_dir | ((room >= 0) & ~impatient[:, None])), room, np.inf)
+        lead = room.argmin(axis=1)
+        dist = room[rows, lead]
+        found = np.isfinite(dist)
+        speed = np.where(found & same_dir[rows, lead], self.cur_speed[lead], 0.0)
+        held = crossing < 2.0 * self.cfg.px_per_m
+        return np.where(found, lead, -1), dist, speed, held
+
+    def _next_crossing(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
+                                      NDArray[np.bool_]]:
+        """For each agent, the next crossing road ahead (until its front is in it): (N,) room from
+        its front to that crossing's stop line, px (< 0: over the line; inf: none ahead); (N,) the
+        crossing's far edge along the travel direction, relative to the agent's centre, px; (N,)
+        whether a vehicle moving across the agent's road at over 1 m/s is inside that intersection
+        now (the agent should give way; one standing there is a body in its path or not); and (N,) whether the agent's body is inside any crossing now. A
+        vehicle's crossing spans the crossing road and its sidewalks, a pedestrian's only the
+        carriageway."""
+        n, roads, cfg = len(self.ids), self.roads, self.cfg
+        line_gap, exit_along = np.full(n, np.inf), np.full(n, np.inf)
+        in_zone = np.zeros(n, bool)
+        nxt_cell = np.full((n, 2), -1)                       # (h road, v road) of the next crossing
+        occupied = {True: np.zeros((len(roads.h_roads), len(roads.v_roads)), bool), False: None}
+        occupied[False] = occupied[True].copy()              # by horizontal / vertical movers
+        along, lateral = self._along()
+        ped = self.classes == PEDESTRIAN
+        half = self.size_px[:, 0] / 2
+        for horizontal in (True, False):
+            own, crossing = (roads.h_roads, roads.v_roads) if horizontal else (roads.v_roads, roads.h_roads)
+            sel = np.flatnonzero(~self.static & ((self.dir_idx < 2) == horizontal))
+            if not len(sel) or not own or not crossing:
+                continue
+            road = np.abs(lateral[sel, None] - np.array([c for c, _ in own])[None]).argmin(1)
+            centre = np.array([c for c, _ in crossing])[None] * np.where(self.dir_idx[sel] % 2 == 0, 1.0, -1.0)[:, None]
+            reach = np.array([roads.half_width(k) for _, k in crossing])[None] \
+                + np.where(ped[sel], 0.0, roads.sidewalk_px)[:, None]    # (S, C)
+            front, rear = along[sel] + half[sel], along[sel] - half[sel]
+            to_entry = centre - reach - front[:, None]
+            inside = (to_entry < 0) & (rear[:, None] < centre + reach)
+            in_zone[sel] = inside.any(1)
+            s_in, c_in = np.nonzero(inside & ~ped[sel, None] & (self.cur_speed[sel, None] > cfg.px_per_m / self.fps))
+            cells = (road[s_in], c_in) if horizontal else (c_in, road[s_in])
+            occupied[horizontal][cells] = True
+            ahead = np.where(to_entry > 0, to_entry, np.inf)     # until the front is in it
+            nxt = ahead.argmin(1)
+            rows = np.arange(len(sel))
+            line_gap[sel] = ahead[rows, nxt] - _STOP_LINE_M * cfg.px_per_m   # < 0: over the line
+            found = np.isfinite(line_gap[sel])
+            exit_along[sel] = np.where(found, (centre + reach)[rows, nxt] - along[sel], np.inf)
+            cell = np.stack([road, nxt], 1) if horizontal else np.stack([nxt, road], 1)
+            nxt_cell[sel] = np.where(found[:, None], cell, -1)
+        give_way = np.zeros(n, bool)
+        for horizontal in (True, False):
+            sel = np.flatnonzero((nxt_cell[:, 0] >= 0) & ((self.dir_idx < 2) == horizontal))
+            give_way[sel] = occupied[not horizontal][nxt_cell[sel, 0], nxt_cell[sel, 1]]
+        return line_gap, exit_along, give_way, in_zone
 
     def _maybe_turn(self, i: int, old_xy: NDArray[np.float64]) -> None:
         """Turn at an intersection whose target-lane line the agent crossed this frame."""
@@ -175,6 +349,10 @@ class Traffic:
                 # new lane line, by the driving-on-the-right rule used in _spawn
                 line = centre + ((-off if forward else off) if horizontal else (off if forward else -off))
                 if min(a0, a1) < line <= max(a0, a1) and self.rng.random() < self.cfg.turn_prob / 2:
+                    xy = self.pos[i].copy()
+                    xy[axis] = line
+                    if not self._spot_is_clear(i, xy, new_d, check_zones=False):
+                        continue                   # the new lane is taken there: go straight on
                     self.pos[i, axis] = line
                     self.dir_idx[i] = new_d
                     return

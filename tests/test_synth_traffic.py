@@ -1,0 +1,114 @@
+"""The synthetic traffic: agents brake for the body ahead in their path and give way at
+intersections, so vehicles do not drive through each other (renderer version 4)."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from amot_cli.synth import SyntheticScene, get_preset
+from amot_cli.synth.traffic import Traffic, safe_speed
+from amot_cli.synth.world import PEDESTRIAN, RoadGrid
+
+FPS = 30.0
+PPM = 14.0                      # the presets' px per metre
+LANE = 3.5 * PPM                # 49 px; lane centres at +-24.5 px from a road's centre
+SIDEWALK = 2.5 * PPM            # 35 px
+
+
+def test_safe_speed_stops_within_the_room() -> None:
+    # room 20 px, braking 0.5 px/frame per frame: v = (sqrt(0.25 + 8 * 0.5 * 20) - 0.5) / 2
+    # = (8.95824 - 0.5) / 2 = 4.22912; the frames then cover about v^2 / (2 b) + v / 2
+    # = 17.8854 + 2.1146 = 20 px
+    v = float(safe_speed(np.array([20.0]), np.array([0.5]))[0])
+    assert v == pytest.approx(4.22912, abs=1e-5)
+    assert v * v / 1.0 + v / 2 == pytest.approx(20.0)
+    assert safe_speed(np.array([-3.0]), np.array([0.5]))[0] == 0.0
+
+
+def _traffic(roads: RoadGrid, n: int) -> Traffic:
+    """``n`` cars on ``roads`` in a 3000 x 1000 px world, no random stops or turns; the caller
+    places them."""
+    cfg = get_preset("uav").with_overrides(num_vehicles=n, num_pedestrians=0, stop_prob_per_s=0.0,
+                                           turn_prob=0.0)
+    tr = Traffic((3000, 1000), roads, cfg, FPS, np.random.default_rng(0), np.zeros((0, 4)))
+    tr.classes[:] = 4
+    tr.size_px[:] = (4.5 * PPM, 1.9 * PPM)       # 63 x 26.6 px
+    return tr
+
+
+def _put(tr: Traffic, i: int, xy: tuple[float, float], d: int, speed_m_s: float) -> None:
+    """Agent ``i`` at ``xy`` heading ``d`` (0 E, 1 W, 2 S, 3 N) at ``speed_m_s``."""
+    tr.pos[i] = xy
+    tr.dir_idx[i] = d
+    tr.heading[i] = (0.0, np.pi, np.pi / 2, -np.pi / 2)[d]
+    tr.speed[i] = tr.cur_speed[i] = speed_m_s * PPM / FPS
+
+
+def _overlap(tr: Traffic, i: int, j: int) -> float:
+    """Area (px^2) shared by the footprints of agents i and j."""
+    rects = [((*tr.pos[k],), (*tr.size_px[k],), float(np.degrees(tr.heading[k]))) for k in (i, j)]
+    kind, pts = cv2.rotatedRectangleIntersection(*rects)
+    return 0.0 if kind == cv2.INTERSECT_NONE or pts is None else float(cv2.contourArea(pts))
+
+
+def test_a_fast_car_brakes_in_time_behind_a_stopped_one() -> None:
+    """18 m/s behind a car standing 28 m ahead (bumper to bumper): the follower stops at the
+    1.5 m gap without ever braking harder than it can (7.2 m/s^2), i.e. without the last-resort
+    clamp, and never touches it."""
+    tr = _traffic(RoadGrid([(500.0, 1)], [], LANE, SIDEWALK), 2)
+    _put(tr, 0, (800.0, 524.5), 0, 0.0)                  # standing: wants 0 m/s
+    _put(tr, 1, (800.0 - 63 - 28 * PPM, 524.5), 0, 18.0)
+    brake = 2 * 0.12 * PPM / FPS                          # px/frame per frame
+    speeds = [tr.cur_speed[1]]
+    for _ in range(150):
+        tr.step()
+        speeds.append(tr.cur_speed[1])
+        assert _overlap(tr, 0, 1) == 0.0
+    assert np.all(np.diff(speeds) >= -brake - 1e-9)
+    assert speeds[-1] == 0.0
+    bumper_gap_m = (tr.pos[0, 0] - tr.pos[1, 0] - 63) / PPM
+    assert 0.3 <= bumper_gap_m <= 2.0
+
+
+def test_a_car_gives_way_to_one_crossing_the_intersection() -> None:
+    """A car crossing a one-lane intersection southbound at 4 m/s; an eastbound car at 10 m/s
+    arrives before it has cleared, waits before the crossing, then goes on. The two never
+    overlap."""
+    tr = _traffic(RoadGrid([(500.0, 1)], [(1000.0, 1)], LANE, SIDEWALK), 2)
+    _put(tr, 0, (975.5, 480.0), 2, 4.0)       # southbound lane: x = 1000 - 24.5, in the crossing
+    _put(tr, 1, (700.0, 524.5), 0, 10.0)      # eastbound lane: y = 500 + 24.5
+    entry = 1000 - LANE - SIDEWALK            # where the eastbound car's crossing begins
+    waited = False
+    for _ in range(200):
+        tr.step()
+        assert _overlap(tr, 0, 1) == 0.0
+        front = tr.pos[1, 0] + 31.5
+        a_inside = tr.pos[0, 1] - 31.5 < 500 + LANE + SIDEWALK
+        if a_inside:
+            assert front <= entry + 1e-6      # not in the crossing while the other is
+            waited |= tr.cur_speed[1] == 0.0
+    assert waited
+    assert tr.pos[1, 0] > 1000 + LANE + SIDEWALK + 32     # and then across it
+
+
+@pytest.mark.parametrize("preset, limit", [("hard", 0.05), ("uav", 0.01)])
+def test_few_vehicles_overlap_in_busy_scenes(preset: str, limit: float) -> None:
+    """Share of the vehicle-frames (every moving or parked vehicle in the world) whose footprint
+    overlaps another vehicle's: about 0.28 (hard) and 0.14 (uav) before renderer version 4,
+    0.036 and 0.003 with it (200 frames, seeds 3000 / 11000). What is left is mostly gridlock
+    inside an intersection, which a vehicle held 2 s resolves by squeezing through."""
+    scene = SyntheticScene(get_preset(preset), 3000 if preset == "hard" else 11000)
+    tr = scene.traffic
+    hit, total = 0, 0
+    for _ in range(200):
+        scene.next_frame(render=False)
+        veh = np.flatnonzero((tr.classes != PEDESTRIAN) & (tr.pos[:, 0] > -1e5))   # not waiting outside
+        radius = 0.5 * np.hypot(tr.size_px[veh, 0], tr.size_px[veh, 1])
+        dist = np.linalg.norm(tr.pos[veh, None] - tr.pos[None, veh], axis=2)
+        touching = set()
+        for a, b in np.argwhere(np.triu(dist < radius[:, None] + radius[None], 1)):
+            if _overlap(tr, veh[a], veh[b]) >= 1.0:
+                touching |= {a, b}
+        hit, total = hit + len(touching), total + len(veh)
+    assert hit / total < limit
