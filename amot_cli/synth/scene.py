@@ -177,7 +177,8 @@ class SyntheticScene:
     def _annotate(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]):
         """Boxes clipped to the image, visibility = unoccluded share x inside-image share. A body
         sample point is occluded under a tree or bridge, or under an object drawn after this one
-        (vehicles cross and queue through each other: what is painted over is not seen)."""
+        (where the traffic lets vehicles overlap, or a pedestrian stands in front of another: what
+        is painted over is not seen)."""
         w, h = self.size
         cx1, cy1 = np.clip(polys[..., 0].min(1), 0, w), np.clip(polys[..., 1].min(1), 0, h)
         cx2, cy2 = np.clip(polys[..., 0].max(1), 0, w), np.clip(polys[..., 1].max(1), 0, h)

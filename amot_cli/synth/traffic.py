@@ -5,8 +5,9 @@ Vehicles drive on the right-hand lanes of the road grid, pedestrians walk on the
 both turn at intersections. An agent keeps a gap to the body ahead in its path that it can
 still brake in, and never moves into it; a vehicle waits before an intersection that crossing
 traffic is in. So vehicles seldom drive through each other, as they did before renderer version
-4 (on `hard`, about one vehicle in four overlapped another, mostly queueing into the one ahead
-or crossing an intersection). Units: world px and frames.
+4: 35-48 % of the vehicle-frames on `hard` overlapped another vehicle, 13-24 % on `uav`, mostly
+queueing into the one ahead or crossing an intersection; 0-2.5 % now
+(benchmarks/results/traffic_v4/traffic_stats.py). Units: world px and frames.
 """
 from __future__ import annotations
 
@@ -193,7 +194,8 @@ class Traffic:
         brake = 2.0 * accel
         # bumper to the body ahead, px; an agent that crossing traffic has held for 2 s (a gridlock
         # of turning traffic, a stream that leaves no gap) stops waiting for it until none holds it
-        lead, room_to_lead, lead_speed, held = self._leaders(impatient=self.held > 2 * self.fps)
+        impatient = self.held > 2 * self.fps
+        lead, room_to_lead, lead_speed, held = self._leaders(impatient)
         has_lead = lead >= 0
         line_gap, exit_along, give_way, in_zone = self._next_crossing()
         # start / continue stops (never inside an intersection)
@@ -212,11 +214,11 @@ class Traffic:
             & (beyond < self.size_px[:, 0] + _GAP_M[0] * cfg.px_per_m)
         stopping = self.cur_speed ** 2 / (2 * brake) + self.cur_speed / 2
         slack = _STOP_LINE_M * cfg.px_per_m + self.cur_speed     # it may stop past the line, not in the crossing
-        impatient = self.held > 2 * self.fps
-        must_stop = ((vehicles & give_way & ~impatient) | blocked) & (stopping <= np.maximum(line_gap, 0.0) + slack)  # else it is committed
-        signal = np.where(must_stop, safe_speed(line_gap, brake), np.inf)
+        must_stop = ((vehicles & give_way & ~impatient) | blocked) \
+            & (stopping <= np.maximum(line_gap, 0.0) + slack)          # else it is committed
+        at_line = np.where(must_stop, safe_speed(line_gap, brake), np.inf)
         target = np.where(self.stop_left > 0, 0.0, self.speed)
-        target = np.minimum(target, np.minimum(follow, signal))
+        target = np.minimum(target, np.minimum(follow, at_line))
         self.cur_speed += np.clip(target - self.cur_speed, -brake, accel)
         # never into the agent ahead, whatever the braking
         room = np.where(has_lead, room_to_lead - 0.3 * cfg.px_per_m, np.inf)

@@ -2,7 +2,8 @@
 
 Everything here is in *world pixels* (the ground texture at zoom 1, ``px_per_m`` per metre).
 Agents follow lanes (vehicles) or sidewalks (pedestrians) of an axis-aligned road grid, turn at
-intersections, stop and go, and keep their distance to the agent ahead in their lane.
+intersections, stop and go, keep their distance to the body ahead in their path and give way
+at intersections (``traffic.py``).
 """
 from __future__ import annotations
 

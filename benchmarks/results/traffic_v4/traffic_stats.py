@@ -1,0 +1,55 @@
+"""How the synthetic traffic moves: for the first sequence of each held-out set, over its first
+300 frames, the share of vehicle-frames (moving or parked vehicles in the world) whose footprint
+overlaps another vehicle's, the mean speed of the moving vehicles and the share of them standing.
+
+    python benchmarks/results/traffic_v4/traffic_stats.py              # this checkout's renderer
+    PYTHONPATH=OLD_CHECKOUT python .../traffic_stats.py                # another one (e.g. c8d7ab4)
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from amot_cli.synth import RENDER_VERSION, SyntheticScene, get_preset
+from amot_cli.synth.world import PEDESTRIAN
+from amot_cli.synth.writer import sequence_seed
+
+SETS = [("hard", 3000), ("hard", 8000), ("hard", 12000), ("uav", 1000), ("uav", 11000), ("uav", 12000),
+        ("uav", 20000)]
+
+
+def overlapping(tr, veh: np.ndarray) -> int:
+    """How many of the vehicles ``veh`` (indices) overlap another of them by at least 1 px^2."""
+    radius = 0.5 * np.hypot(tr.size_px[veh, 0], tr.size_px[veh, 1])
+    dist = np.linalg.norm(tr.pos[veh, None] - tr.pos[None, veh], axis=2)
+    hit: set[int] = set()
+    for a, b in np.argwhere(np.triu(dist < radius[:, None] + radius[None], 1)):
+        rects = [((*tr.pos[k],), (*tr.size_px[k],), float(np.degrees(tr.heading[k]))) for k in (veh[a], veh[b])]
+        kind, pts = cv2.rotatedRectangleIntersection(*rects)
+        if kind != cv2.INTERSECT_NONE and pts is not None and cv2.contourArea(pts) >= 1.0:
+            hit |= {int(a), int(b)}
+    return len(hit)
+
+
+def main() -> None:
+    print(f"renderer version {RENDER_VERSION}; 300 frames of each set's first sequence\n")
+    print("| set | vehicles overlapping another (share of vehicle-frames) | moving vehicles' mean speed, m/s | standing share |")
+    print("|---|---|---|---|")
+    for preset, seed in SETS:
+        cfg = get_preset(preset)
+        scene = SyntheticScene(cfg, sequence_seed(seed, 0))
+        tr = scene.traffic
+        hit = total = 0
+        speeds, standing = [], []
+        for _ in range(300):
+            scene.next_frame(render=False)
+            veh = np.flatnonzero((tr.classes != PEDESTRIAN) & (tr.pos[:, 0] > -1e5))   # in the world
+            hit, total = hit + overlapping(tr, veh), total + len(veh)
+            moving = veh[~tr.static[veh]]
+            speeds.append(tr.cur_speed[moving].mean() * scene.fps / cfg.px_per_m)
+            standing.append((tr.cur_speed[moving] == 0).mean())
+        print(f"| `{preset}` {seed} | {hit / total:.3f} | {np.mean(speeds):.1f} | {np.mean(standing):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
