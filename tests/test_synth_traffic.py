@@ -92,6 +92,31 @@ def test_a_car_gives_way_to_one_crossing_the_intersection() -> None:
     assert tr.pos[1, 0] > 1000 + LANE + SIDEWALK + 32     # and then across it
 
 
+def test_the_later_of_two_cars_nearing_an_intersection_gives_way() -> None:
+    """An eastbound car 10 m (1.0 s at 10 m/s) and a southbound one 15 m (1.5 s) from an empty
+    crossing: the eastbound car, there first, keeps its speed; the southbound one slows and
+    lets it through, never braking harder than it can (no last-resort stop) and never in the
+    crossing at the same time."""
+    tr = _traffic(RoadGrid([(500.0, 1)], [(1000.0, 1)], LANE, SIDEWALK), 2)
+    reach = LANE + SIDEWALK                   # a crossing spans the road and its sidewalks
+    _put(tr, 0, (1000 - reach - 10 * PPM - 31.5, 524.5), 0, 10.0)    # eastbound, front 10 m out
+    _put(tr, 1, (975.5, 500 - reach - 15 * PPM - 31.5), 2, 10.0)     # southbound, front 15 m out
+    brake = 2 * 0.12 * PPM / FPS
+    v0, v1 = [tr.cur_speed[0]], [tr.cur_speed[1]]
+    for _ in range(250):
+        tr.step()
+        v0.append(tr.cur_speed[0])
+        v1.append(tr.cur_speed[1])
+        assert _overlap(tr, 0, 1) == 0.0
+        east_in = abs(tr.pos[0, 0] - 1000) < reach + 31.5
+        south_in = abs(tr.pos[1, 1] - 500) < reach + 31.5
+        assert not (east_in and south_in)
+    assert np.all(np.diff(v0) >= -1e-9)                   # the first to arrive never slows
+    assert min(v1) < 0.5 * v1[0]                          # the second gives way ...
+    assert np.all(np.diff(v1) >= -brake - 1e-9)           # ... in time
+    assert tr.pos[1, 1] > 500 + reach + 32                # and then crosses
+
+
 @pytest.mark.parametrize("preset, limit", [("hard", 0.05), ("uav", 0.01)])
 def test_few_vehicles_overlap_in_busy_scenes(preset: str, limit: float) -> None:
     """Share of the vehicle-frames (every moving or parked vehicle in the world) whose footprint

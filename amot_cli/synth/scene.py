@@ -16,6 +16,11 @@ from amot_cli.synth.render import BODY_GRID, draw_order, drawn_over
 from amot_cli.synth.traffic import Traffic
 from amot_cli.synth.world import PEDESTRIAN, build_roads, paint_ground, place_occluders
 
+#: seconds of traffic simulated before the first frame: agents start at random places and
+#: speeds, and two that start on a collision course through an intersection would otherwise
+#: meet in the first frames at the traffic's last-resort stop
+TRAFFIC_WARMUP_S = 2.0
+
 
 @dataclass
 class SynthFrame:
@@ -71,6 +76,8 @@ class SyntheticScene:
         self.phase = rng.uniform(0, 2 * np.pi, 3)
         self.jpeg_q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
         self.noise = [rng.normal(0, cfg.noise_std, (h + 16, w + 16, 3)).astype(np.int16) for _ in range(2)]
+        for _ in range(int(TRAFFIC_WARMUP_S * fps)):
+            self.traffic.step()
         self.frame_index = 0
         self._prev_matrix: NDArray[np.float64] | None = None
 

@@ -23,6 +23,8 @@ _ACCEL_M_S_PER_FRAME = (0.12, 0.5)
 #: the gap, m, an agent keeps behind the one ahead (vehicles, pedestrians) and before a stop line
 _GAP_M = (1.5, 0.4)
 _STOP_LINE_M = 1.0
+#: a vehicle gives way to crossing traffic that reaches the intersection before it within this, s
+_YIELD_HORIZON_S = 2.0
 
 
 def safe_speed(room_px: NDArray[np.float64], brake_px: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -61,6 +63,11 @@ class Traffic:
         for i in range(n):
             self._spawn(i, pedestrian=i >= cfg.num_vehicles, anywhere=True)
         self._add_parked(parking_xyxy)
+        # the agents start at random speeds and gaps: slow each one to a speed it can stop from
+        # behind the body ahead (one placed at 15 m/s 5 m behind a slow car would otherwise stop
+        # within a frame at step's last resort); three passes let the slowing run down a queue
+        for _ in range(3):
+            self.cur_speed = np.minimum(self.cur_speed, self._follow(np.zeros(len(self.ids), bool))[0])
 
     # ------------------------------------------------------------------ spawning
     def _spawn(self, i: int, pedestrian: bool, anywhere: bool) -> None:
@@ -113,7 +120,9 @@ class Traffic:
                 d, lane, length = (2 if forward else 3), centre + (-off if forward else off), h
             along = rng.uniform(0, length) if anywhere else (0.0 if forward else float(length))
             xy = (along, lane) if horizontal else (lane, along)
-            if self._spot_is_clear(i, np.array(xy), d, check_zones=anywhere and not pedestrian):
+            room = self._spot_room(i, np.array(xy), d, check_zones=anywhere and not pedestrian)
+            if room >= 0:
+                self._enter_at_safe_speed(i, room)
                 break
         else:
             xy = (-1e6, -1e6)                  # waiting: out of every view and every lane
@@ -123,9 +132,17 @@ class Traffic:
         self.heading[i] = np.arctan2(DIRS[d, 1], DIRS[d, 0])
         self.placed[i] = True
 
-    def _spot_is_clear(self, i: int, xy: NDArray[np.float64], d: int, check_zones: bool) -> bool:
-        """Whether agent ``i`` at ``xy`` (world px) heading ``d`` keeps its gap to every placed
-        moving agent of its lane and kind, and (``check_zones``) stands outside every crossing."""
+    def _enter_at_safe_speed(self, i: int, room_px: float) -> None:
+        """Slow agent ``i``, new in a lane, to a speed from which it can still stop within
+        ``room_px`` behind the agent ahead."""
+        brake = 2.0 * _ACCEL_M_S_PER_FRAME[int(self.classes[i] == PEDESTRIAN)] * self.cfg.px_per_m / self.fps
+        self.cur_speed[i] = min(self.cur_speed[i], float(safe_speed(np.array(room_px), np.array(brake))))
+
+    def _spot_room(self, i: int, xy: NDArray[np.float64], d: int, check_zones: bool) -> float:
+        """For agent ``i`` at ``xy`` (world px) heading ``d``: the room, px, from its front to the
+        gap it keeps behind the nearest placed moving agent of its lane and kind ahead of it (inf:
+        none), or -1 where the spot is not clear: closer than that gap to one of them (ahead or
+        behind), or (``check_zones``) inside a crossing."""
         axis = 0 if d < 2 else 1
         half = self.size_px[i, 0] / 2
         ped = self.classes == PEDESTRIAN
@@ -134,15 +151,17 @@ class Traffic:
         others[i] = False
         near = others & (np.abs(self.pos[:, 1 - axis] - xy[1 - axis]) < self.roads.lane_px * 0.4)
         need = half + self.size_px[:, 0] / 2 + _GAP_M[kind] * self.cfg.px_per_m
-        if np.any(near & (np.abs(self.pos[:, axis] - xy[axis]) < need)):
-            return False
+        ahead = (self.pos[:, axis] - xy[axis]) * (1.0 if d % 2 == 0 else -1.0)
+        if np.any(near & (np.abs(ahead) < need)):
+            return -1.0
         if check_zones:
             crossing = self.roads.v_roads if axis == 0 else self.roads.h_roads
             for centre, lanes in crossing:
                 reach = self.roads.half_width(lanes) + self.roads.sidewalk_px + half
                 if abs(xy[axis] - centre) < reach:
-                    return False
-        return True
+                    return -1.0
+        front = near & (ahead > 0)
+        return float((ahead - need)[front].min()) if front.any() else np.inf
 
     def _add_parked(self, parking_xyxy: NDArray[np.float64]) -> None:
         """Rows of parked cars filling each parking lot (static, annotated as targets). A lot may
@@ -189,22 +208,18 @@ class Traffic:
         moving = ~self.static
         ped = self.classes == PEDESTRIAN
         vehicles = moving & ~ped
-        kind = ped.astype(np.int64)
-        accel = np.array(_ACCEL_M_S_PER_FRAME)[kind] * cfg.px_per_m / self.fps
+        accel = np.array(_ACCEL_M_S_PER_FRAME)[ped.astype(np.int64)] * cfg.px_per_m / self.fps
         brake = 2.0 * accel
-        # bumper to the body ahead, px; an agent that crossing traffic has held for 2 s (a gridlock
-        # of turning traffic, a stream that leaves no gap) stops waiting for it until none holds it
+        # an agent that crossing traffic has held for 2 s (a gridlock of turning traffic, a
+        # stream that leaves no gap) stops waiting for it until none holds it
         impatient = self.held > 2 * self.fps
-        lead, room_to_lead, lead_speed, held = self._leaders(impatient)
+        follow, lead, room_to_lead, lead_speed, held = self._follow(impatient)
         has_lead = lead >= 0
         line_gap, exit_along, give_way, in_zone = self._next_crossing()
         # start / continue stops (never inside an intersection)
         starts = vehicles & ~in_zone & (self.stop_left == 0) & (rng.random(n) < cfg.stop_prob_per_s / self.fps)
         lo, hi = (int(v * self.fps) for v in cfg.stop_duration_s)
         self.stop_left[starts] = rng.integers(lo, hi + 1, int(starts.sum()))
-        # follow: keep a gap from which both could brake to a stop
-        keep = room_to_lead - np.array(_GAP_M)[kind] * cfg.px_per_m
-        follow = np.where(has_lead, safe_speed(keep + lead_speed ** 2 / (2 * brake), brake), np.inf)
         # stop before a crossing that a vehicle moving across is in (first in, first through), or
         # whose far side the queue ahead (under 1 m/s) leaves no room on
         beyond = np.full(n, np.inf)                                   # room past the crossing
@@ -237,7 +252,23 @@ class Traffic:
         gone = moving & ((self.pos[:, 0] < -50) | (self.pos[:, 0] > w + 50)
                          | (self.pos[:, 1] < -50) | (self.pos[:, 1] > h + 50))
         for i in np.flatnonzero(gone):
-            self._spawn(i, pedestrian=bool(ped[i]), anywhere=False)
+            if self.pos[i, 0] < -1e5:      # waiting for a clear spot: a few more tries per frame
+                self._place(i, pedestrian=bool(ped[i]), anywhere=False, tries=3)
+            else:
+                self._spawn(i, pedestrian=bool(ped[i]), anywhere=False)
+
+    def _follow(self, impatient: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.int64],
+                                                           NDArray[np.float64], NDArray[np.float64],
+                                                           NDArray[np.bool_]]:
+        """(N,) the speed, px/frame, from which each agent could brake to a stop with its gap
+        behind the body ahead were that body to brake too (inf: none ahead), then what
+        ``_leaders(impatient)`` returns."""
+        kind = (self.classes == PEDESTRIAN).astype(np.int64)
+        brake = 2.0 * np.array(_ACCEL_M_S_PER_FRAME)[kind] * self.cfg.px_per_m / self.fps
+        lead, room_to_lead, lead_speed, held = self._leaders(impatient)
+        keep = room_to_lead - np.array(_GAP_M)[kind] * self.cfg.px_per_m
+        follow = np.where(lead >= 0, safe_speed(keep + lead_speed ** 2 / (2 * brake), brake), np.inf)
+        return follow, lead, room_to_lead, lead_speed, held
 
     def _along(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(N,) position along each agent's travel direction and (N,) across it, world px."""
@@ -299,8 +330,13 @@ class Traffic:
         line_gap, exit_along = np.full(n, np.inf), np.full(n, np.inf)
         in_zone = np.zeros(n, bool)
         nxt_cell = np.full((n, 2), -1)                       # (h road, v road) of the next crossing
-        occupied = {True: np.zeros((len(roads.h_roads), len(roads.v_roads)), bool), False: None}
-        occupied[False] = occupied[True].copy()              # by horizontal / vertical movers
+        # per intersection (h road, v road), the earliest frame at which a vehicle moving along
+        # h / v roads is in it: 0 while in it at over 1 m/s, else its time to the crossing
+        # when that is under _YIELD_HORIZON_S
+        arrival = {True: np.full((len(roads.h_roads), len(roads.v_roads)), np.inf), False: None}
+        arrival[False] = arrival[True].copy()
+        own_arrival = np.full(n, np.inf)                     # frames to the next crossing
+        slowest = cfg.px_per_m / self.fps
         along, lateral = self._along()
         ped = self.classes == PEDESTRIAN
         half = self.size_px[:, 0] / 2
@@ -317,12 +353,18 @@ class Traffic:
             to_entry = centre - reach - front[:, None]
             inside = (to_entry < 0) & (rear[:, None] < centre + reach)
             in_zone[sel] = inside.any(1)
-            s_in, c_in = np.nonzero(inside & ~ped[sel, None] & (self.cur_speed[sel, None] > cfg.px_per_m / self.fps))
+            moving_vehicle = ~ped[sel] & (self.cur_speed[sel] > slowest)
+            s_in, c_in = np.nonzero(inside & moving_vehicle[:, None])
             cells = (road[s_in], c_in) if horizontal else (c_in, road[s_in])
-            occupied[horizontal][cells] = True
+            arrival[horizontal][cells] = 0.0
             ahead = np.where(to_entry > 0, to_entry, np.inf)     # until the front is in it
             nxt = ahead.argmin(1)
             rows = np.arange(len(sel))
+            eta = np.where(moving_vehicle, ahead[rows, nxt] / np.maximum(self.cur_speed[sel], 1e-9), np.inf)
+            own_arrival[sel] = eta
+            soon = np.flatnonzero(eta < _YIELD_HORIZON_S * self.fps)
+            cells = (road[soon], nxt[soon]) if horizontal else (nxt[soon], road[soon])
+            np.minimum.at(arrival[horizontal], cells, eta[soon])
             line_gap[sel] = ahead[rows, nxt] - _STOP_LINE_M * cfg.px_per_m   # < 0: over the line
             found = np.isfinite(line_gap[sel])
             exit_along[sel] = np.where(found, (centre + reach)[rows, nxt] - along[sel], np.inf)
@@ -331,7 +373,7 @@ class Traffic:
         give_way = np.zeros(n, bool)
         for horizontal in (True, False):
             sel = np.flatnonzero((nxt_cell[:, 0] >= 0) & ((self.dir_idx < 2) == horizontal))
-            give_way[sel] = occupied[not horizontal][nxt_cell[sel, 0], nxt_cell[sel, 1]]
+            give_way[sel] = arrival[not horizontal][nxt_cell[sel, 0], nxt_cell[sel, 1]] < own_arrival[sel]
         return line_gap, exit_along, give_way, in_zone
 
     def _maybe_turn(self, i: int, old_xy: NDArray[np.float64]) -> None:
@@ -353,8 +395,10 @@ class Traffic:
                 if min(a0, a1) < line <= max(a0, a1) and self.rng.random() < self.cfg.turn_prob / 2:
                     xy = self.pos[i].copy()
                     xy[axis] = line
-                    if not self._spot_is_clear(i, xy, new_d, check_zones=False):
+                    room = self._spot_room(i, xy, new_d, check_zones=False)
+                    if room < 0:
                         continue                   # the new lane is taken there: go straight on
                     self.pos[i, axis] = line
                     self.dir_idx[i] = new_d
+                    self._enter_at_safe_speed(i, room)
                     return

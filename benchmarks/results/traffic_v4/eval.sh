@@ -15,6 +15,7 @@ done
 python benchmarks/reid.py $N --split uav:2000 --split hard:3000 --split uav:7000:3 --split hard:8000:3 --split uav:11000:3 \
     --num-seqs 10 --frames 80 --out $D/reid.json | tail -3
 echo "reid $(date +%T)"
+python benchmarks/results/traffic_v4/traffic_stats.py > $D/traffic_stats_v4.md
 python benchmarks/run_all.py --skip-speed --peers-python /tmp/peers-venv/bin/python > runs/v4/ra.log 2>&1
 echo "run_all rc=$? $(date +%T)"
 for pair in 2100:3100 2200:3200; do

@@ -33,14 +33,16 @@ def overlapping(tr, veh: np.ndarray) -> int:
 
 def main() -> None:
     print(f"renderer version {RENDER_VERSION}; 300 frames of each set's first sequence\n")
-    print("| set | vehicles overlapping another (share of vehicle-frames) | moving vehicles' mean speed, m/s | standing share |")
-    print("|---|---|---|---|")
+    print("| set | vehicles overlapping another (share of vehicle-frames) | moving vehicles' mean speed, m/s | standing share | hard stops per 1000 moving-vehicle-frames |")
+    print("|---|---|---|---|---|")
     for preset, seed in SETS:
         cfg = get_preset(preset)
         scene = SyntheticScene(cfg, sequence_seed(seed, 0))
         tr = scene.traffic
         hit = total = 0
         speeds, standing = [], []
+        hard_stops = moving_frames = 0
+        prev_ids, prev_speed = tr.ids.copy(), tr.cur_speed.copy()
         for _ in range(300):
             scene.next_frame(render=False)
             veh = np.flatnonzero((tr.classes != PEDESTRIAN) & (tr.pos[:, 0] > -1e5))   # in the world
@@ -48,7 +50,11 @@ def main() -> None:
             moving = veh[~tr.static[veh]]
             speeds.append(tr.cur_speed[moving].mean() * scene.fps / cfg.px_per_m)
             standing.append((tr.cur_speed[moving] == 0).mean())
-        print(f"| `{preset}` {seed} | {hit / total:.3f} | {np.mean(speeds):.1f} | {np.mean(standing):.2f} |")
+            same = moving[tr.ids[moving] == prev_ids[moving]]            # not respawned
+            slowed = (prev_speed[same] - tr.cur_speed[same]) * scene.fps ** 2 / cfg.px_per_m
+            hard_stops, moving_frames = hard_stops + int((slowed > 15).sum()), moving_frames + len(same)
+            prev_ids, prev_speed = tr.ids.copy(), tr.cur_speed.copy()
+        print(f"| `{preset}` {seed} | {hit / total:.3f} | {np.mean(speeds):.1f} | {np.mean(standing):.2f} | {1000 * hard_stops / moving_frames:.2f} |")
 
 
 if __name__ == "__main__":
