@@ -42,24 +42,14 @@ def test_yield_to_network_lowers_only_the_calling_thread() -> None:
 
 def test_the_encoder_process_inherits_the_lowered_priority(tmp_path: Path) -> None:
     writer = pipeline._Writer(tmp_path / "clip.mp4", 25.0, pipeline.TrackOptions())
-    before = set(_children())
     writer.start_encoder(64, 48)
     try:
-        new = [pid for pid in _children() if pid not in before]
-        assert len(new) == 1
-        stat = Path(f"/proc/{new[0]}/stat").read_text()
+        # the encoder's own pid: /proc/<pid>/task/*/children is not reliable while the exiting
+        # spawn thread's children are being handed to another thread (proc(5))
+        stat = Path(f"/proc/{writer.video._proc.pid}/stat").read_text()
         nice = int(stat[stat.rindex(")") + 2:].split()[16])     # field 19 of proc(5): nice
         mine = os.getpriority(os.PRIO_PROCESS, 0)
         assert nice == min(19, mine + pipeline.BACKGROUND_NICENESS)
     finally:
         writer.video.abort()
 
-
-def _children() -> list[int]:
-    pids: list[int] = []
-    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
-        try:
-            pids += [int(p) for p in (task / "children").read_text().split()]
-        except OSError:
-            continue
-    return pids
