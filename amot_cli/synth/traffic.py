@@ -4,9 +4,11 @@ giving way at intersections.
 Vehicles drive on the right-hand lanes of the road grid, pedestrians walk on the sidewalks;
 both turn at intersections. An agent keeps a gap to the body ahead in its path that it can
 still brake in, and never moves into it; a vehicle waits before an intersection that crossing
-traffic is in. So vehicles seldom drive through each other, as they did before renderer version
-4: 35-48 % of the vehicle-frames on `hard` overlapped another vehicle, 13-24 % on `uav`, mostly
-queueing into the one ahead or crossing an intersection; 0-2.5 % now
+traffic is in or reaches first, and new or turning agents enter a lane at a speed they can stop
+from. So vehicles seldom drive through each other, as they did before renderer version 4: 35-48 %
+of the vehicle-frames on `hard` overlapped another vehicle, 13-24 % on `uav`, mostly queueing
+into the one ahead or crossing an intersection; 0-2 % now, and a vehicle stops harder than it
+can brake about once per 1000 moving-vehicle-frames
 (benchmarks/results/traffic_v4/traffic_stats.py). Units: world px and frames.
 """
 from __future__ import annotations
@@ -322,10 +324,11 @@ class Traffic:
         """For each agent, the next crossing road ahead (until its front is in it): (N,) room from
         its front to that crossing's stop line, px (< 0: over the line; inf: none ahead); (N,) the
         crossing's far edge along the travel direction, relative to the agent's centre, px; (N,)
-        whether a vehicle moving across the agent's road at over 1 m/s is inside that intersection
-        now (the agent should give way; one standing there is a body in its path or not); and (N,) whether the agent's body is inside any crossing now. A
-        vehicle's crossing spans the crossing road and its sidewalks, a pedestrian's only the
-        carriageway."""
+        whether the agent should give way there: a vehicle moving across the agent's road is in
+        that intersection at over 1 m/s, or will reach it before the agent does and within
+        ``_YIELD_HORIZON_S`` (one standing there is a body in its path or not); and (N,) whether
+        the agent's body is inside any crossing now. A vehicle's crossing spans the crossing road
+        and its sidewalks, a pedestrian's only the carriageway."""
         n, roads, cfg = len(self.ids), self.roads, self.cfg
         line_gap, exit_along = np.full(n, np.inf), np.full(n, np.inf)
         in_zone = np.zeros(n, bool)
