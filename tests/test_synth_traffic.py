@@ -121,7 +121,7 @@ def test_the_later_of_two_cars_nearing_an_intersection_gives_way() -> None:
 def test_few_vehicles_overlap_in_busy_scenes(preset: str, limit: float) -> None:
     """Share of the vehicle-frames (every moving or parked vehicle in the world) whose footprint
     overlaps another vehicle's: about 0.28 (hard) and 0.14 (uav) before renderer version 4,
-    0.036 and 0.003 with it (200 frames, seeds 3000 / 11000). What is left is mostly gridlock
+    0.010 and 0.004 with it (200 frames, seeds 3000 / 11000). What is left is mostly gridlock
     inside an intersection, which a vehicle held 2 s resolves by squeezing through."""
     scene = SyntheticScene(get_preset(preset), 3000 if preset == "hard" else 11000)
     tr = scene.traffic
