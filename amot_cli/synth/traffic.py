@@ -222,8 +222,8 @@ class Traffic:
         starts = vehicles & ~in_zone & (self.stop_left == 0) & (rng.random(n) < cfg.stop_prob_per_s / self.fps)
         lo, hi = (int(v * self.fps) for v in cfg.stop_duration_s)
         self.stop_left[starts] = rng.integers(lo, hi + 1, int(starts.sum()))
-        # stop before a crossing that a vehicle moving across is in (first in, first through), or
-        # whose far side the queue ahead (under 1 m/s) leaves no room on
+        # stop before a crossing that a vehicle moving across is in or reaches first (first
+        # there, first through), or whose far side the queue ahead (under 1 m/s) leaves no room on
         beyond = np.full(n, np.inf)                                   # room past the crossing
         m = has_lead & np.isfinite(exit_along)
         beyond[m] = room_to_lead[m] + self.size_px[m, 0] / 2 - exit_along[m]
