@@ -137,7 +137,7 @@ class Traffic:
     def _enter_at_safe_speed(self, i: int, room_px: float) -> None:
         """Slow agent ``i``, new in a lane, to a speed from which it can still stop within
         ``room_px`` behind the agent ahead."""
-        brake = 2.0 * _ACCEL_M_S_PER_FRAME[int(self.classes[i] == PEDESTRIAN)] * self.cfg.px_per_m / self.fps
+        brake = 2.0 * self._accel_px()[i]
         self.cur_speed[i] = min(self.cur_speed[i], float(safe_speed(np.array(room_px), np.array(brake))))
 
     def _spot_room(self, i: int, xy: NDArray[np.float64], d: int, check_zones: bool) -> float:
@@ -210,7 +210,7 @@ class Traffic:
         moving = ~self.static
         ped = self.classes == PEDESTRIAN
         vehicles = moving & ~ped
-        accel = np.array(_ACCEL_M_S_PER_FRAME)[ped.astype(np.int64)] * cfg.px_per_m / self.fps
+        accel = self._accel_px()
         brake = 2.0 * accel
         # an agent that crossing traffic has held for 2 s (a gridlock of turning traffic, a
         # stream that leaves no gap) stops waiting for it until none holds it
@@ -259,6 +259,11 @@ class Traffic:
             else:
                 self._spawn(i, pedestrian=bool(ped[i]), anywhere=False)
 
+    def _accel_px(self) -> NDArray[np.float64]:
+        """(N,) each agent's acceleration, px/frame per frame (braking is twice it)."""
+        kind = (self.classes == PEDESTRIAN).astype(np.int64)
+        return np.array(_ACCEL_M_S_PER_FRAME)[kind] * self.cfg.px_per_m / self.fps
+
     def _follow(self, impatient: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.int64],
                                                            NDArray[np.float64], NDArray[np.float64],
                                                            NDArray[np.bool_]]:
@@ -266,7 +271,7 @@ class Traffic:
         behind the body ahead were that body to brake too (inf: none ahead), then what
         ``_leaders(impatient)`` returns."""
         kind = (self.classes == PEDESTRIAN).astype(np.int64)
-        brake = 2.0 * np.array(_ACCEL_M_S_PER_FRAME)[kind] * self.cfg.px_per_m / self.fps
+        brake = 2.0 * self._accel_px()
         lead, room_to_lead, lead_speed, held = self._leaders(impatient)
         keep = room_to_lead - np.array(_GAP_M)[kind] * self.cfg.px_per_m
         follow = np.where(lead >= 0, safe_speed(keep + lead_speed ** 2 / (2 * brake), brake), np.inf)
