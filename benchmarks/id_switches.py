@@ -33,6 +33,12 @@ is put in one class:
 * ``C_uni < limit, lost the assignment``: the pair was admissible; the Hungarian step gave
   the detection or the track to another pairing.
 
+A third count, across the categories: the switches **after a camera jump**, where the view moved
+more than ``JUMP_PX`` between two frames in the window from the object's last match to the
+switch. The scenes are re-made without drawing to read each frame's ``camera_shift_px``. A
+camera jump moves every object at once, so a tracker that gates on a constant-velocity Kalman
+prediction loses them all there; AMC's whole-map search need not.
+
 Writes benchmarks/results/id_switches.json and id_switches.md.
 """
 from __future__ import annotations
@@ -52,6 +58,8 @@ from amot_cli.io.mot_text import MotTable  # noqa: E402
 from amot_cli.metrics import clear  # noqa: E402
 from amot_cli.metrics.preprocess import class_views  # noqa: E402
 from amot_cli.metrics.seqdata import SeqData, build_seq_data  # noqa: E402
+from amot_cli.synth import SyntheticScene, get_preset  # noqa: E402
+from amot_cli.synth.writer import sequence_name, sequence_seed  # noqa: E402
 from amot_cli.tracking.config import TrackerConfig  # noqa: E402
 from amot_cli.tracking.costs import Stage1Costs, iou_matrix  # noqa: E402
 from amot_cli.tracking.track import TrackState  # noqa: E402
@@ -61,8 +69,14 @@ from benchmarks.common import BenchSeq, TrackerSpec  # noqa: E402
 NAME = "id_switches"
 ROWS = (("AMOT", "amot", TrackerConfig.preset("amot")),
         ("AMOT without MTC", "amot_nomtc", TrackerConfig.preset("amot", mtc=False)),
-        ("baseline", "baseline", TrackerConfig.preset("baseline")))
+        ("baseline", "baseline", TrackerConfig.preset("baseline")),
+        ("baseline, no Kalman gate", "baseline_nogate", TrackerConfig.preset("baseline", motion_gate=False)))
 CATEGORIES = ("swap", "swap, new track", "re-found by another track", "not re-found: new track")
+AFTER_JUMP = "after a camera jump"
+#: a frame whose view moved more than this (image px at the centre) is a camera jump: on the `uav`
+#: and `hard` presets the smooth motion (pan, rotation, zoom) moves it at most 7.2 px a frame
+#: (renderer version 5) and the jumps 12-300 px
+JUMP_PX = 10.0
 WHY = ("old track gone", "C_App >= limit", "C_App < limit, vetoed: Tracked", "C_App < limit, vetoed: Lost",
        "vetoed, D_f <= 3 sigma", "vetoed, D_b <= 3 sigma", "C_uni < limit, lost the assignment")
 
@@ -81,13 +95,30 @@ def switch_events(data: SeqData) -> tuple[list[tuple[int, int, int, int, int]], 
     return events, first_seen
 
 
-def classify(data: SeqData) -> Counter:
-    """Counts per category (``CATEGORIES``) of one sequence-and-class's identity switches."""
+def classify(data: SeqData, camera_shift_px: NDArray[np.float64] | None = None) -> Counter:
+    """Counts per category (``CATEGORIES``) of one sequence-and-class's identity switches, and
+    with ``camera_shift_px`` (T,) -- how far the view moved into each 0-based timestep -- how
+    many of them came after a camera jump (``AFTER_JUMP``)."""
     events, first_seen = switch_events(data)
     out: Counter = Counter()
     for t, _gt, _before, after, gap in events:
         fresh = first_seen[after] > t - gap - 1
         out[CATEGORIES[(2 if gap else 0) + int(fresh)]] += 1
+        if camera_shift_px is not None:   # the moves since the last match, at timestep t - gap - 1
+            out[AFTER_JUMP] += int(camera_shift_px[t - gap: t + 1].max() > JUMP_PX)
+    return out
+
+
+def camera_shifts(args: argparse.Namespace) -> dict[str, NDArray[np.float64]]:
+    """``{sequence name: (frames,) px the view moved into each frame}`` of every benchmark
+    sequence, from its scene re-made without drawing (``ensure_split``'s size and frame rate)."""
+    out = {}
+    for split in common.args_splits(args):
+        cfg = get_preset(split.preset)
+        for k in range(split.num_seqs):
+            scene = SyntheticScene(cfg, sequence_seed(split.seed, k), (1280, 720), 30.0)
+            out[sequence_name(split.preset, split.seed, k)] = np.array(
+                [scene.next_frame(render=False).camera_shift_px for _ in range(split.frames)])
     return out
 
 
@@ -156,22 +187,32 @@ def extra_sinks(args: argparse.Namespace) -> list[Stage1Explainer]:
     return [args.stage1_explainer]
 
 
-def switch_counts(seqs: list[BenchSeq], run: common.TrackerRun) -> dict[str, dict[str, int]]:
-    """``{split: {category: count, "total": n}}``, plus ``combined`` over several splits."""
+def switch_counts(seqs: list[BenchSeq], run: common.TrackerRun, shifts: dict[str, NDArray[np.float64]]
+                  ) -> dict[str, dict[str, int]]:
+    """``{split: {category: count, "total": n, AFTER_JUMP: m}}``, plus ``combined`` over several
+    splits. shifts: ``camera_shifts``."""
     per: dict[str, Counter] = {}
     for seq in seqs:
         pred = run.tables[seq.name]
         counts = per.setdefault(seq.split, Counter())
         for _name, gt_view, pred_view in class_views(seq.gt, pred, "visdrone"):
-            counts.update(classify(build_seq_data(gt_view, pred_view, seq.num_frames, seq.name, seq.name)))
+            data = build_seq_data(gt_view, pred_view, seq.num_frames, seq.name, seq.name)
+            counts.update(classify(data, shifts[seq.name]))
     if len(per) > 1:
         per["combined"] = sum(per.values(), Counter())
-    return {g: {**{c: int(n[c]) for c in CATEGORIES}, "total": int(sum(n.values()))} for g, n in per.items()}
+    return {g: {**{c: int(n[c]) for c in CATEGORIES}, "total": int(sum(n[c] for c in CATEGORIES)),
+                AFTER_JUMP: int(n[AFTER_JUMP])} for g, n in per.items()}
 
 
 def finish(args: argparse.Namespace, seqs: list[BenchSeq], runs: dict[str, common.TrackerRun],
            det: common.DetectorStats, detector: common.OnnxDetector) -> dict[str, Any]:
-    counts = {name: switch_counts(seqs, runs[name]) for _label, name, _cfg in ROWS}
+    shifts = camera_shifts(args)
+    counts = {name: switch_counts(seqs, runs[name], shifts) for _label, name, _cfg in ROWS}
+    jumps: dict[str, int] = {}
+    for seq in seqs:
+        jumps[seq.split] = jumps.get(seq.split, 0) + int((shifts[seq.name] > JUMP_PX).sum())
+    if len(jumps) > 1:
+        jumps["combined"] = sum(jumps.values())
 
     def table(results: dict[str, Any]) -> str:
         parts = []
@@ -180,9 +221,12 @@ def finish(args: argparse.Namespace, seqs: list[BenchSeq], runs: dict[str, commo
             for label, name, _cfg in ROWS:
                 c = counts[name][group]
                 clear_ids = results[name]["metrics"][group][common.COMBINED]["IDSW"]
-                body.append([label, *[c[k] for k in CATEGORIES], c["total"], clear_ids])
+                body.append([label, *[c[k] for k in CATEGORIES], c["total"], clear_ids, c[AFTER_JUMP]])
             parts += [f"### Identity switches by cause — {group}", "",
-                      common.markdown_table(["tracker", *CATEGORIES, "total", "IDs (CLEAR)"], body), ""]
+                      f"{jumps[group]} camera jumps (view moved > {JUMP_PX:g} px) in "
+                      f"{sum(s.num_frames for s in seqs if group in ('combined', s.split))} frames.", "",
+                      common.markdown_table(["tracker", *CATEGORIES, "total", "IDs (CLEAR)", AFTER_JUMP], body),
+                      ""]
         return "\n".join(parts)
 
     def why_table(_results: dict[str, Any]) -> str:
@@ -199,12 +243,15 @@ def finish(args: argparse.Namespace, seqs: list[BenchSeq], runs: dict[str, commo
                           common.markdown_table(["split", "not re-found", *WHY], body), ""])
 
     notes = ["Categories: see the script's docstring. `total` must equal the CLEAR `IDs` column "
-             "(the same matching)."]
+             "(the same matching).",
+             f"`{AFTER_JUMP}`: of `total`, the switches where the view moved more than {JUMP_PX:g} px "
+             "between two frames since the object's last match."]
     explainer = getattr(args, "stage1_explainer", None)
     why = {g: dict(c) for g, c in explainer.counts.items()} if explainer is not None else {}
     return common.finish_benchmark(NAME, "Identity switches by cause", args, seqs, specs(args), runs, det,
                                    detector, [table, why_table], notes,
-                                   extra={"switches": counts, "not_refound_why": why})
+                                   extra={"switches": counts, "camera_jumps": jumps,
+                                          "not_refound_why": why})
 
 
 def main(argv: list[str] | None = None) -> None:

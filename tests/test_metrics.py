@@ -112,6 +112,12 @@ def test_id_switch_events_and_their_causes() -> None:
     # contiguous tracker ids: 1 -> 0, 2 -> 1, 7 -> 2
     assert [(t, b, a, gap) for t, _g, b, a, gap in events] == [(3, 0, 1, 0), (5, 1, 2, 1)]
     assert classify(data) == {"swap": 1, "not re-found: new track": 1}
+    # a camera jump into 0-based timestep 4 lies between object 1's last match (timestep 3) and
+    # its switch (5); the swap at 3 was before it. A jump into 3 is the swap's own move.
+    for jump_at, after_jump in ((4, 1), (5, 1), (3, 1), (2, 0)):
+        shifts = np.full(6, 3.0)
+        shifts[jump_at] = 60.0
+        assert classify(data, shifts)["after a camera jump"] == after_jump, jump_at
 
 
 def test_fragmentation_and_misses() -> None:

@@ -88,6 +88,20 @@ def test_presets_scale_the_difficulty() -> None:
     assert len(np.unique(nearest)) == hard_cfg.num_body_colours == 2  # look-alikes: told apart by markings
 
 
+@pytest.mark.parametrize("preset", ["uav", "hard"])
+def test_camera_moves_smoothly_except_at_its_jumps(preset: str) -> None:
+    """Between frames the view moves a few px (pan, rotation, zoom) unless ``camera_jumped``
+    says a sudden jump moved it. Renderer version 4 started four of these five ``uav`` scenes
+    (the fixed benchmark split's seeds) outside the camera's range, so frame 2 moved 51-80 px
+    with no jump: every tracker met a jump on its first association."""
+    from amot_cli.synth.writer import sequence_seed
+    for k in range(5):
+        frames = list(iter_sequence(preset, sequence_seed(2000, k), 40, render=False))
+        smooth = [f.camera_shift_px for f in frames if not f.camera_jumped]
+        assert max(smooth) < 10.0, (k, max(smooth))
+        assert all(f.camera_shift_px > 10.0 for f in frames if f.camera_jumped)
+
+
 def test_frames_say_whether_they_are_motion_blurred() -> None:
     """``motion_blur_px`` records the renderer's blur: its kernel length in the preset's range,
     0 on sharp frames; about ``blur_prob`` of ``hard``'s frames are blurred."""

@@ -14,8 +14,9 @@ VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
 #: bumped whenever the drawing or its ground truth changes, so that caches of rendered scenes
 #: know they are stale (2: each vehicle type its own top-down shape; 3: the visibility counts the
 #: objects drawn over an object, not only trees and bridges; 4: vehicles no longer drive through
-#: each other: they brake for the body ahead in their path and give way at intersections)
-RENDER_VERSION = 4
+#: each other: they brake for the body ahead in their path and give way at intersections; 5: the
+#: first frame's view lies in the camera's range, so frame 2 no longer jumps)
+RENDER_VERSION = 5
 #: body sample points, in half-axis units of each object's drawn quad: a 5 x 5 grid over 80 %
 #: of its length and width, row-major (rows along the width axis), as the occluder test's
 BODY_GRID = np.linspace(-0.8, 0.8, 5)

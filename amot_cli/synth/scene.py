@@ -31,6 +31,8 @@ class SynthFrame:
     visibility (N,) in [0, 1], ignore_xywh (K, 4) ignored regions,
     camera_shift_px: how far the image content moved since the previous frame (at the centre).
     motion_blur_px: the length of this frame's motion blur in image px (0: sharp, or not rendered).
+    camera_jumped: a sudden camera jump (``SceneConfig.jump_prob_per_s``) moved the view between
+    the previous frame and this one.
     """
 
     frame: int
@@ -42,6 +44,7 @@ class SynthFrame:
     ignore_xywh: NDArray[np.float32]
     camera_shift_px: float
     motion_blur_px: int = 0
+    camera_jumped: bool = False
 
 
 def inside_share(polys: NDArray[np.float64], size: tuple[int, int]) -> NDArray[np.float64]:
@@ -72,6 +75,9 @@ class SyntheticScene:
         self.centre = np.array([ww / 2, wh / 2]) + rng.uniform(-0.1, 0.1, 2) * self.world_wh
         angle = rng.uniform(0, 2 * np.pi)
         self.pan_dir = np.array([np.cos(angle), np.sin(angle)])
+        # the first frame's view already lies in the camera's range (up to renderer version 4 it
+        # could start outside, and the clamp of the first move moved it by 50-260 px on frame 2)
+        self._clamp_centre()
         self.rot0 = rng.uniform(-np.pi, np.pi) if cfg.rotation_deg_per_s > 0 else 0.0
         self.phase = rng.uniform(0, 2 * np.pi, 3)
         self.jpeg_q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
@@ -112,10 +118,16 @@ class SyntheticScene:
         self.pan_dir = self.pan_dir + rng.normal(0, 0.03, 2)
         self.pan_dir /= np.linalg.norm(self.pan_dir)
         self.centre = self.centre + self.pan_dir * cfg.pan_speed_px / cfg.zoom_range[0]
-        if rng.random() < cfg.jump_prob_per_s / self.fps:
+        self._jumped = bool(rng.random() < cfg.jump_prob_per_s / self.fps)
+        if self._jumped:
             angle = rng.uniform(0, 2 * np.pi)
             self.centre = self.centre + rng.uniform(*cfg.jump_px) * np.array([np.cos(angle), np.sin(angle)])
-        margin = 0.5 * np.hypot(*self.size) / cfg.zoom_range[0]
+        self._clamp_centre()
+
+    def _clamp_centre(self) -> None:
+        """Keep the view centre (world px) where the whole frame stays on the world at the
+        lowest zoom; the pan reverses along an axis it hit."""
+        margin = 0.5 * np.hypot(*self.size) / self.cfg.zoom_range[0]
         lo, hi = np.array([margin, margin]), np.array(self.world_wh) - margin
         outside = (self.centre < lo) | (self.centre > hi)
         self.pan_dir[outside] *= -1
@@ -124,6 +136,7 @@ class SyntheticScene:
     # ------------------------------------------------------------------ frames
     def next_frame(self, render: bool = True) -> SynthFrame:
         """Advance one frame and return it (``render=False`` skips drawing: ground truth only)."""
+        self._jumped = False
         if self.frame_index > 0:
             self.traffic.step()
             self._move_camera()
@@ -136,7 +149,7 @@ class SyntheticScene:
         ids, boxes, classes, vis, keep = self._annotate(polys, upright)
         image, blur_px = self._draw(m, polys, upright, keep) if render else (None, 0)
         ign = self._project_boxes(m, self.parking_xyxy)
-        return SynthFrame(self.frame_index, image, ids, boxes, classes, vis, ign, shift, blur_px)
+        return SynthFrame(self.frame_index, image, ids, boxes, classes, vis, ign, shift, blur_px, self._jumped)
 
     def _object_polygons(self, m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """(N, 4, 2) image-pixel corners of every agent; pedestrians are upright in the image."""
