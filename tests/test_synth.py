@@ -62,24 +62,26 @@ def test_ground_truth_is_valid_mot(tmp_path: Path) -> None:
 
 
 def _stats(preset: str, seed: int, frames: int = 150) -> dict[str, float]:
-    shifts, counts, hidden_runs = [], [], 0
+    shifts, counts, hidden_runs, jumps = [], [], 0, 0
     last_seen: dict[int, tuple[int, float]] = {}
     for f in iter_sequence(preset, seed, frames, render=False):
         shifts.append(f.camera_shift_px)
+        jumps += f.camera_jumped
         counts.append(len(f.ids))
         for i, v in zip(f.ids.tolist(), f.visibility.tolist()):
             prev = last_seen.get(i)
             if prev and prev[1] < 0.25 <= v and f.frame - prev[0] == 1:
                 hidden_runs += 1  # reappears after being hidden
             last_seen[i] = (f.frame, v)
-    return {"max_shift": max(shifts), "objects": float(np.mean(counts)), "reappear": hidden_runs}
+    return {"max_shift": max(shifts), "objects": float(np.mean(counts)), "reappear": hidden_runs,
+            "jumps": jumps}
 
 
 def test_presets_scale_the_difficulty() -> None:
     easy, uav, hard = (_stats(p, 21) for p in ("easy", "uav", "hard"))
     assert easy["objects"] < uav["objects"] < hard["objects"]
-    assert easy["max_shift"] < 10  # smooth pan only
-    assert hard["max_shift"] > 40  # sudden camera jumps (large inter-frame displacement)
+    assert easy["max_shift"] < 10 and easy["jumps"] == 0  # smooth pan only
+    assert hard["jumps"] > 0 and hard["max_shift"] > 20  # sudden camera jumps (large inter-frame displacement)
     assert hard["reappear"] > 0  # occluders hide objects that come back
     hard_cfg, easy_cfg = get_preset("hard"), get_preset("easy")
     assert hard_cfg.num_body_colours < easy_cfg.num_body_colours  # more look-alikes
