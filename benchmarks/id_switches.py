@@ -56,7 +56,7 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from amot_cli.io.mot_text import MotTable  # noqa: E402
 from amot_cli.metrics import clear  # noqa: E402
-from amot_cli.metrics.preprocess import class_views  # noqa: E402
+from amot_cli.metrics.preprocess import VISDRONE_EVAL_IDS, class_views  # noqa: E402
 from amot_cli.metrics.seqdata import SeqData, build_seq_data  # noqa: E402
 from amot_cli.synth import SyntheticScene, get_preset  # noqa: E402
 from amot_cli.synth.writer import sequence_name, sequence_seed  # noqa: E402
@@ -192,16 +192,21 @@ def switch_counts(seqs: list[BenchSeq], run: common.TrackerRun, shifts: dict[str
     """``{split: {category: count, "total": n, AFTER_JUMP: m}}``, plus ``combined`` over several
     splits. shifts: ``camera_shifts``."""
     per: dict[str, Counter] = {}
+    by_class: dict[str, Counter] = {}
     for seq in seqs:
         pred = run.tables[seq.name]
         counts = per.setdefault(seq.split, Counter())
-        for _name, gt_view, pred_view in class_views(seq.gt, pred, "visdrone"):
+        for name, gt_view, pred_view in class_views(seq.gt, pred, "visdrone"):
             data = build_seq_data(gt_view, pred_view, seq.num_frames, seq.name, seq.name)
-            counts.update(classify(data, shifts[seq.name]))
+            found = classify(data, shifts[seq.name])
+            counts.update(found)
+            by_class.setdefault(seq.split, Counter())[name] += sum(found[c] for c in CATEGORIES)
     if len(per) > 1:
         per["combined"] = sum(per.values(), Counter())
+        by_class["combined"] = sum(by_class.values(), Counter())
     return {g: {**{c: int(n[c]) for c in CATEGORIES}, "total": int(sum(n[c] for c in CATEGORIES)),
-                AFTER_JUMP: int(n[AFTER_JUMP])} for g, n in per.items()}
+                AFTER_JUMP: int(n[AFTER_JUMP]), "by class": {k: int(v) for k, v in by_class[g].items()}}
+            for g, n in per.items()}
 
 
 def finish(args: argparse.Namespace, seqs: list[BenchSeq], runs: dict[str, common.TrackerRun],
@@ -227,6 +232,11 @@ def finish(args: argparse.Namespace, seqs: list[BenchSeq], runs: dict[str, commo
                       f"{sum(s.num_frames for s in seqs if group in ('combined', s.split))} frames.", "",
                       common.markdown_table(["tracker", *CATEGORIES, "total", "IDs (CLEAR)", AFTER_JUMP], body),
                       ""]
+        group = "combined" if "combined" in counts[ROWS[0][1]] else next(iter(counts[ROWS[0][1]]))
+        names = list(VISDRONE_EVAL_IDS)
+        body = [[label, *[counts[name][group]["by class"].get(k, 0) for k in names]] for label, name, _cfg in ROWS]
+        parts += [f"### Identity switches per class — {group}", "",
+                  common.markdown_table(["tracker", *names], body), ""]
         return "\n".join(parts)
 
     def why_table(_results: dict[str, Any]) -> str:

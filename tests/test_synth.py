@@ -90,6 +90,22 @@ def test_presets_scale_the_difficulty() -> None:
     assert len(np.unique(nearest)) == hard_cfg.num_body_colours == 2  # look-alikes: told apart by markings
 
 
+def test_ground_truth_is_the_same_without_drawing() -> None:
+    """``render=False`` (ground truth only) gives the rendered scene's ground truth, camera
+    moves included: the blur and noise draw from their own generator (renderer version 4 drew
+    them from the scene's, so the traffic and the camera's jumps parted after frame 1)."""
+    drawn = iter_sequence("hard", 5, 30, size=SMALL)
+    bare = iter_sequence("hard", 5, 30, size=SMALL, render=False)
+    blurred = 0
+    for a, b in zip(drawn, bare):
+        assert b.image_bgr is None and a.image_bgr is not None
+        assert np.array_equal(a.ids, b.ids) and np.array_equal(a.boxes_xywh, b.boxes_xywh)
+        assert np.array_equal(a.visibility, b.visibility)
+        assert (a.camera_shift_px, a.camera_jumped) == (b.camera_shift_px, b.camera_jumped)
+        blurred += a.motion_blur_px > 0
+    assert blurred > 0   # the drawing did draw random effects
+
+
 @pytest.mark.parametrize("preset", ["uav", "hard"])
 def test_camera_moves_smoothly_except_at_its_jumps(preset: str) -> None:
     """Between frames the view moves a few px (pan, rotation, zoom) unless ``camera_jumped``

@@ -15,7 +15,8 @@ VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
 #: know they are stale (2: each vehicle type its own top-down shape; 3: the visibility counts the
 #: objects drawn over an object, not only trees and bridges; 4: vehicles no longer drive through
 #: each other: they brake for the body ahead in their path and give way at intersections; 5: the
-#: first frame's view lies in the camera's range, so frame 2 no longer jumps)
+#: first frame's view lies in the camera's range, so frame 2 no longer jumps; the blur and noise
+#: draw from their own generator, so a scene made without drawing has the same ground truth)
 RENDER_VERSION = 5
 #: body sample points, in half-axis units of each object's drawn quad: a 5 x 5 grid over 80 %
 #: of its length and width, row-major (rows along the width axis), as the occluder test's
@@ -144,7 +145,7 @@ def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[n
                upright: NDArray[np.bool_], keep: NDArray[np.bool_]) -> tuple[NDArray[np.uint8], int]:
     """Render the (H, W, 3) BGR frame for camera matrix ``m`` (2x3 world->image); also return
     the motion blur's length in image px (0: a sharp frame)."""
-    tr, rng = scene.traffic, scene.rng
+    tr = scene.traffic
     w, h = scene.size
     img = cv2.warpAffine(scene.ground, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     zoom = float(np.hypot(m[0, 0], m[1, 0]))
@@ -167,7 +168,7 @@ def draw_frame(scene: "SyntheticScene", m: NDArray[np.float64], polys: NDArray[n
                 cv2.circle(img, (int(cx * 16), int(cy * 16)), int(r * 16), (40, 95, 45), -1, cv2.LINE_AA, 4)
                 cv2.circle(img, (int((cx - r * 0.2) * 16), int((cy - r * 0.2) * 16)), int(r * 0.6 * 16),
                            (55, 125, 60), -1, cv2.LINE_AA, 4)
-    return _camera_effects(scene, img, rng)
+    return _camera_effects(scene, img, scene.effects_rng)
 
 
 def _camera_effects(scene: "SyntheticScene", img: NDArray[np.uint8], rng: np.random.Generator

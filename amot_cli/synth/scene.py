@@ -64,6 +64,9 @@ class SyntheticScene:
                  fps: float = 30.0) -> None:
         self.cfg, self.size, self.fps = cfg, size, fps
         self.rng = rng = np.random.default_rng(seed)
+        #: the drawing's random effects (blur, noise) have their own stream, so that the world,
+        #: traffic and camera -- the ground truth -- are the same with ``render=False``
+        self.effects_rng = np.random.default_rng([seed, 1])
         w, h = size
         self.world_wh = (int(w * cfg.world_scale), int(h * cfg.world_scale))
         self.roads = build_roads(self.world_wh, cfg, rng)
