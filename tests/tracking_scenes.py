@@ -133,6 +133,7 @@ def iter_scene(gt: list[Gt], opt: SceneOptions | None = None) -> Iterator[SceneF
             nb = np.array([x, y, x + bw, y + bh]) + opt.box_noise_px * rng.standard_normal(4)
             if opt.box_noise_rel:
                 nb = nb + opt.box_noise_rel * np.array([bw, bh, bw, bh]) * rng.standard_normal(4)
+            nb[2:] = np.maximum(nb[2:], nb[:2] + 1.0)   # noise never turns a sliver box inside out
             boxes.append(nb)
             scores.append(opt.scores.get((g.frame, oid), opt.score))
             classes.append(cls)
