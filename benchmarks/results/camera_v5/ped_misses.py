@@ -1,0 +1,92 @@
+"""Where the pedestrian AP50 of the small ones goes: the pedestrians that no box finds at any score.
+
+    python benchmarks/results/camera_v5/ped_misses.py PRESET:SEED:NUM_SEQS:FRAMES ... > ped_misses.md
+
+For each evaluated pedestrian (the rules of ``benchmarks/detection_ap.py``: visibility >= the
+preset's ``min_visibility``, outside ignored regions) of the bundled int8 model's decoded frames,
+with every detection above ``detection_ap.LOW`` (the AP's ceiling): found (a pedestrian box with
+IoU >= 0.5), or missed with a pedestrian box whose centre lies within one stride-4 cell (a
+misplaced box), or missed with none there. A missed object also counts whether another
+ground-truth pedestrian stands within 1.5 cells (a peak its neighbour's 3x3 max-pool could have
+suppressed) and whether it is partly hidden (visibility < 0.99). Sizes are sqrt(w h) in
+network-input px, as in ``detection_ap.py``'s size table.
+"""
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
+from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
+from amot_cli.metrics.detection import iou_xyxy  # noqa: E402
+from benchmarks.detection_ap import LOW, evaluated, input_side_px, load_frames  # noqa: E402
+
+MODEL = Path(__file__).resolve().parents[3] / "models" / "amot-synth-s-int8.onnx"
+PEDESTRIAN = 1  # VisDrone class id
+CELL_PX = 4.0  # network-input px per stride-4 cell
+SMALL_PX = 8.0  # two cells: COCO's size-range rule in detection_ap.py
+OUTCOMES = ("found", "misplaced box", "no box")
+
+
+def outcome(gt_xyxy, ped_xyxy, cell_img_px: float) -> str:
+    """found | misplaced box | no box for one ground-truth box (4,) against pedestrian boxes (N, 4),
+    both image px; cell_img_px = one stride-4 cell in image px."""
+    if not len(ped_xyxy):
+        return "no box"
+    if iou_xyxy(gt_xyxy[None], ped_xyxy)[0].max() >= 0.5:
+        return "found"
+    centre = (gt_xyxy[:2] + gt_xyxy[2:]) / 2
+    dist = np.hypot(*(((ped_xyxy[:, :2] + ped_xyxy[:, 2:]) / 2) - centre).T) / cell_img_px
+    return "misplaced box" if dist.min() <= 1.0 else "no box"
+
+
+def count(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector) -> Counter:
+    """(size 'small' | 'large', outcome[, 'neighbour' | 'hidden']) -> pedestrians; (size, 'hidden')
+    counts every evaluated one that is partly hidden."""
+    counts: Counter = Counter()
+    for image, f, min_vis, _ in load_frames(preset, seed, num_seqs, frames):
+        tensor, lb = det.preprocess(image)
+        d, _ = det.decode(det.run(tensor), lb, image.shape[:2])
+        keep, g, gt = evaluated(d.boxes_xyxy, f)
+        classes, visibility = f.classes[g], f.visibility[g]
+        peds = d.boxes_xyxy[keep][d.classes[keep] == PEDESTRIAN]
+        ped_centres = (gt[classes == PEDESTRIAN, :2] + gt[classes == PEDESTRIAN, 2:]) / 2
+        side_px, cell_img_px = input_side_px(gt, lb.ratio), CELL_PX / lb.ratio
+        for i in np.flatnonzero((classes == PEDESTRIAN) & (visibility >= min_vis)):
+            size = "small" if side_px[i] < SMALL_PX else "large"
+            result = outcome(gt[i], peds, cell_img_px)
+            counts[size, result] += 1
+            counts[size, "hidden"] += int(visibility[i] < 0.99)
+            if result != "found":
+                centre = (gt[i, :2] + gt[i, 2:]) / 2
+                near = np.hypot(*(ped_centres - centre).T) / cell_img_px
+                counts[size, result, "neighbour"] += int(((near > 1e-6) & (near < 1.5)).any())
+                counts[size, result, "hidden"] += int(visibility[i] < 0.99)
+    return counts
+
+
+def main(specs: list[str]) -> None:
+    det = OnnxDetector(str(MODEL), threads=2, min_score=LOW)
+    print(f"Pedestrians at any score above {LOW} (`{MODEL.name}`, renderer version 5); small = under "
+          f"{SMALL_PX:g} input px. Missed ones: with another pedestrian within 1.5 cells / partly hidden.\n")
+    print("| set | size | pedestrians | found (IoU >= 0.5) | misplaced box (centre <= 1 cell) | no box | "
+          "missed with a neighbour | missed, partly hidden | all, partly hidden |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for spec in specs:
+        preset, seed, num_seqs, frames = spec.split(":")
+        c = count(preset, int(seed), int(num_seqs), int(frames), det)
+        for size in ("small", "large"):
+            total = sum(c[size, o] for o in OUTCOMES)
+            missed = total - c[size, "found"]
+            share = [f"{c[size, o]} ({c[size, o] / max(total, 1):.3f})" for o in OUTCOMES]
+            neighbour = sum(c[size, o, "neighbour"] for o in OUTCOMES[1:])
+            hidden = sum(c[size, o, "hidden"] for o in OUTCOMES[1:])
+            print(f"| `{preset}` {seed} x {num_seqs} x {frames} | {size} | {total} | {' | '.join(share)} | "
+                  f"{neighbour} of {missed} | {hidden} of {missed} | {c[size, 'hidden']} of {total} |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or ["hard:8000:3:80", "hard:3000:10:40", "hard:12000:10:40"])
