@@ -2,7 +2,8 @@
 # Rerun every benchmark that reads the synthetic scenes, after a renderer change, with one model:
 #   benchmarks/rerun_synthetic.sh OUT [MODEL] [RUNS]
 # OUT gets the detection AP of the seven held-out sets (det_*.md/json), the ReID table
-# (reid.md/json) and the traffic statistics; run_all.py writes benchmarks/results/*.md and
+# (reid.md/json), the traffic statistics and where hard's small pedestrians are missed
+# (ped_misses.md); run_all.py writes benchmarks/results/*.md and
 # RESULTS-level tables as always, the two held-out seed pairs go to results/heldout_seeds/;
 # logs and the peers' exported detections go to RUNS (default runs/rerun). Tracking first:
 # it is what the renderer change is most likely to move.
@@ -29,4 +30,6 @@ python benchmarks/reid.py "$N" --split uav:2000 --split hard:3000 --split uav:70
     --split uav:11000:3 --num-seqs 10 --frames 80 --out "$OUT/reid.json" | tail -3
 echo "reid $(date +%T)"
 python benchmarks/results/traffic_v4/traffic_stats.py > "$OUT/traffic_stats.md"
+python benchmarks/results/camera_v5/ped_misses.py --model "$N" > "$OUT/ped_misses.md"
+python benchmarks/results/heldout_seeds/idf1_bound.py > "$R/heldout_seeds/idf1_bound.md"
 echo "done $(date +%T)"

@@ -79,7 +79,7 @@ class SyntheticScene:
         angle = rng.uniform(0, 2 * np.pi)
         self.pan_dir = np.array([np.cos(angle), np.sin(angle)])
         # the first frame's view already lies in the camera's range (up to renderer version 4 it
-        # could start outside, and the clamp of the first move moved it by 50-260 px on frame 2)
+        # could start outside, and the clamp of the first move moved it by up to 300 px on frame 2)
         self._clamp_centre()
         self.rot0 = rng.uniform(-np.pi, np.pi) if cfg.rotation_deg_per_s > 0 else 0.0
         self.phase = rng.uniform(0, 2 * np.pi, 3)

@@ -1,9 +1,10 @@
 """Where the pedestrian AP50 of the small ones goes: the pedestrians that no box finds at any score.
 
-    python benchmarks/results/camera_v5/ped_misses.py PRESET:SEED:NUM_SEQS:FRAMES ... > ped_misses.md
+    python benchmarks/results/camera_v5/ped_misses.py [--model M] [PRESET:SEED:NUM_SEQS:FRAMES ...] > ped_misses.md
 
 For each evaluated pedestrian (the rules of ``benchmarks/detection_ap.py``: visibility >= the
-preset's ``min_visibility``, outside ignored regions) of the bundled int8 model's decoded frames,
+preset's ``min_visibility``, outside ignored regions) of a model's decoded frames (default: the
+bundled int8 file; sets: `hard` 8000 x 3 x 80, 3000 x 10 x 40, 12000 x 10 x 40),
 with every detection above ``detection_ap.LOW`` (the AP's ceiling): found (a pedestrian box with
 IoU >= 0.5), or missed with a pedestrian box whose centre lies within one stride-4 cell (a
 misplaced box), or missed with none there. A missed object also counts whether another
@@ -13,6 +14,7 @@ network-input px, as in ``detection_ap.py``'s size table.
 """
 from __future__ import annotations
 
+import argparse
 import sys
 from collections import Counter
 from pathlib import Path
@@ -68,9 +70,9 @@ def count(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector)
     return counts
 
 
-def main(specs: list[str]) -> None:
-    det = OnnxDetector(str(MODEL), threads=2, min_score=LOW)
-    print(f"Pedestrians at any score above {LOW} (`{MODEL.name}`, renderer version 5); small = under "
+def main(model: Path, specs: list[str]) -> None:
+    det = OnnxDetector(str(model), threads=2, min_score=LOW)
+    print(f"Pedestrians at any score above {LOW} (`{model.name}`, renderer version 5); small = under "
           f"{SMALL_PX:g} input px. Missed ones: with another pedestrian within 1.5 cells / partly hidden.\n")
     print("| set | size | pedestrians | found (IoU >= 0.5) | misplaced box (centre <= 1 cell) | no box | "
           "missed with a neighbour | missed, partly hidden | all, partly hidden |")
@@ -89,4 +91,8 @@ def main(specs: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["hard:8000:3:80", "hard:3000:10:40", "hard:12000:10:40"])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", type=Path, default=MODEL)
+    ap.add_argument("sets", nargs="*", default=["hard:8000:3:80", "hard:3000:10:40", "hard:12000:10:40"])
+    args = ap.parse_args()
+    main(args.model, args.sets)
