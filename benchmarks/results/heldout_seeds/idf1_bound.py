@@ -3,8 +3,9 @@
     python benchmarks/results/heldout_seeds/idf1_bound.py [RESULTS_DIR ...] > idf1_bound.md
 
 IDF1 = 2 IDTP / (boxes output + boxes in the ground truth), and detection F1 = 2 TP / (the same
-sum). An identity match (IoU >= 0.5, one ground-truth identity per track) is also a frame's match,
-and CLEAR's TP is the most matches a frame allows, so IDTP <= TP and IDF1 <= detection F1. The
+sum). The identity matches (IoU >= 0.5, one ground-truth identity per track) of a frame are a
+matching of its boxes, so IDTP <= the most matches each frame allows, which CLEAR's TP is except
+where its bonus for keeping last frame's pairs picks fewer: IDF1 <= detection F1 up to that. The
 JSON keeps CLEAR's FP, FN, IDSW and MOTA but not the ground-truth count, which follows from
 MOTA = 1 - (FN + FP + IDSW) / GT. Prints, per split, each tracker's IDF1, its detection F1 and,
 for issue 10's target, the baseline's IDF1 + 5 (default folders: the fixed split and the two
