@@ -58,7 +58,7 @@ from amot_cli.io.mot_text import MotTable  # noqa: E402
 from amot_cli.metrics import clear  # noqa: E402
 from amot_cli.metrics.preprocess import VISDRONE_EVAL_IDS, class_views  # noqa: E402
 from amot_cli.metrics.seqdata import SeqData, build_seq_data  # noqa: E402
-from amot_cli.synth import SyntheticScene, get_preset  # noqa: E402
+from amot_cli.synth import iter_sequence  # noqa: E402
 from amot_cli.synth.writer import sequence_name, sequence_seed  # noqa: E402
 from amot_cli.tracking.config import TrackerConfig  # noqa: E402
 from amot_cli.tracking.costs import Stage1Costs, iou_matrix  # noqa: E402
@@ -111,14 +111,13 @@ def classify(data: SeqData, camera_shift_px: NDArray[np.float64] | None = None) 
 
 def camera_shifts(args: argparse.Namespace) -> dict[str, NDArray[np.float64]]:
     """``{sequence name: (frames,) px the view moved into each frame}`` of every benchmark
-    sequence, from its scene re-made without drawing (``ensure_split``'s size and frame rate)."""
+    sequence, from its scene re-made without drawing (the writer's default size and frame rate,
+    which ``ensure_split`` uses)."""
     out = {}
     for split in common.args_splits(args):
-        cfg = get_preset(split.preset)
         for k in range(split.num_seqs):
-            scene = SyntheticScene(cfg, sequence_seed(split.seed, k), (1280, 720), 30.0)
-            out[sequence_name(split.preset, split.seed, k)] = np.array(
-                [scene.next_frame(render=False).camera_shift_px for _ in range(split.frames)])
+            frames = iter_sequence(split.preset, sequence_seed(split.seed, k), split.frames, render=False)
+            out[sequence_name(split.preset, split.seed, k)] = np.array([f.camera_shift_px for f in frames])
     return out
 
 
