@@ -35,17 +35,28 @@ from amot_cli.errors import AmotError
 from export.fuse_heads import NOTE as FUSED_NOTE
 from export.fuse_heads import fuse_sibling_convs
 from export.onnx_export import INPUT_NAME, save_atomic, set_metadata
+from export.static_resize import NOTE as STATIC_NOTE
+from export.static_resize import make_upsampling_static
 
 # Outputs kept float by default, per head family: the class scores decide which detections
-# exist and the ReID map feeds every cosine similarity, both sensitive to int8 rounding. A
-# CenterNet head's box size and offset too: one per-tensor uint8 range spans the smallest
-# pedestrian and the largest bus (in cells), so int8 rounding loosened the small boxes, and
-# buses larger than any in the calibration frames were clipped. Measured on amot-synth-s
-# (stage 10, `hard` 3000, 4 x 40 frames; benchmarks/detection_ap.py): pedestrian AP75 0.727
-# with int8 wh/reg, 0.777 with them float (fp32 model 0.775), bus 0.755 / 0.878 (0.875);
-# AP50 unchanged; network time x1.04 (41.0 vs 39.5 ms, benchmarks/net_latency.py interleaved).
-FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "id", "wh", "reg"), "gfl": ("cls", "id"),
+# exist, both sensitive to int8 rounding. A CenterNet head's box size and offset too: one
+# per-tensor uint8 range spans the smallest pedestrian and the largest bus (in cells), so int8
+# rounding loosened the small boxes, and buses larger than any in the calibration frames were
+# clipped. Measured on amot-synth-s (stage 10, `hard` 3000, 4 x 40 frames;
+# benchmarks/detection_ap.py): pedestrian AP75 0.727 with int8 wh/reg, 0.777 with them float
+# (fp32 model 0.775), bus 0.755 / 0.878 (0.875); AP50 unchanged; network time x1.04.
+# A CenterNet `id` map is int8 since 2026-12-25: measured on amot-synth-s (stage 11 at 736x416,
+# benchmarks/reid.py, `hard` 8000 and `uav` 7000, 3 x 80 frames each) self-localisation and
+# identity accuracy at gaps 1 and 3 moved by at most 0.001, and the network took x0.91 of the
+# time with it float (benchmarks/net_latency.py, interleaved). GFL (NanoDet) keeps its
+# training-free appearance map float: its pooling arithmetic is not a conv output.
+FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "wh", "reg"), "gfl": ("cls", "id"),
                                           "yolo": ("id",)}
+# Convs that read the network's input image stay float, per head family: a 3-channel int8 conv
+# is a poor fit for onnxruntime's int8 kernels. Measured on amot-synth-s at 736x416: the int8
+# stem took 10 % of the network's time, the float one x0.95 of the whole network time
+# (interleaved). Not measured on the NanoDet conversion, which keeps its int8 stem.
+FLOAT_IMAGE_CONVS: dict[str, bool] = {"centernet": True, "gfl": False, "yolo": False}
 DEFAULT_FP32_HEADS: tuple[str, ...] = FP32_HEADS["centernet"]
 # The ops that get int8 inputs: the compute ops and the layout ops between them. Measured on the
 # NanoDet conversion: also quantizing the shape arithmetic of the traced graph (Slice, Reshape,
@@ -174,7 +185,8 @@ def check_scales(model: onnx.ModelProto) -> None:
 
 def quantize_int8(fp32_path: str | Path, out_path: str | Path,
                   calib_images: Sequence[NDArray[np.uint8]], *,
-                  fp32_heads: Sequence[str] | None = None, per_channel: bool = True,
+                  fp32_heads: Sequence[str] | None = None, float_image_convs: bool | None = None,
+                  per_channel: bool = True,
                   calib_hw: tuple[int, int] | None = None, shape_preprocess: bool = True,
                   method: CalibrationMethod = CalibrationMethod.MinMax,
                   activation_type: QuantType = QuantType.QUInt8,
@@ -188,6 +200,8 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         fp32_heads: outputs kept float back to their last convs (see :func:`head_nodes`);
             default :data:`FP32_HEADS` of the model's head family (``id`` only if present);
             ``()`` quantizes all.
+        float_image_convs: keep the convs that read the input image float; default
+            :data:`FLOAT_IMAGE_CONVS` of the model's head family.
         per_channel: per-output-channel weight scales.
         calib_hw: letterbox size for calibration; default the model's ``amot.input_size``.
             (Smaller sizes calibrate faster; ranges barely depend on it.)
@@ -212,6 +226,8 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
     if fp32_heads is None:
         present = {o.name for o in model.graph.output}
         fp32_heads = tuple(h for h in FP32_HEADS[meta.head] if h in present)
+    if float_image_convs is None:
+        float_image_convs = FLOAT_IMAGE_CONVS[meta.head]
     hw = tuple(calib_hw or meta.input_hw)
     calib_meta = dataclasses.replace(meta, input_hw=(hw[0], hw[1]))
 
@@ -226,6 +242,8 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         _name_nodes(prepared)
         onnx.save_model(prepared, str(src))
         excluded = head_nodes(prepared, fp32_heads)
+        if float_image_convs:
+            excluded += [n.name for n in prepared.graph.node if n.op_type == "Conv" and n.input[0] == INPUT_NAME]
         q_path = Path(tmp) / "int8.onnx"
         # onnxruntime computes a range for every tensor, quantized or not; max-pool "SAME"
         # padding (Pad with -inf, TF.js graphs) gives an infinite one and a NumPy warning for a
@@ -241,11 +259,13 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         q_model = onnx.load_model(str(q_path))
         check_scales(q_model)
     fused = fuse_sibling_convs(q_model)   # the float head convs read one map: one pass over it
+    static = make_upsampling_static(q_model, meta.input_hw)   # verified: same outputs
     note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}"
             f"{', 7-bit weights (reduce_range)' if reduce_range else ''}, "
             f"{len(calib_images)} calibration frames at {hw[0]}x{hw[1]}"
             + (f", {'/'.join(fp32_heads)} heads kept float" if fp32_heads else "")
-            + (f", {FUSED_NOTE}" if fused else "") + ")")
+            + (", the image convs kept float" if float_image_convs else "")
+            + (f", {FUSED_NOTE}" if fused else "") + (f", {STATIC_NOTE}" if static else "") + ")")
     props["amot.source"] = f"{meta.source}; {note}" if meta.source else note
     set_metadata(q_model, props)
     save_atomic(q_model, out_path)

@@ -206,9 +206,9 @@ def test_info_without_onnx_package(tmp_path: Path) -> None:
     dq, q = ops.count("DequantizeLinear"), ops.count("QuantizeLinear")
     assert dq > 0 and q > 0
     assert "opset:" in out and f"int8 quantised:              yes (DequantizeLinear x{dq}, QuantizeLinear x{q})" in out
-    assert "images [1, 3, H, W]" in out and "hm [N, 5, H/4, W/4]" in out
+    assert "images [1, 3, H, W]" in out and "hm [1, 5, H/4, W/4]" in out   # batch 1, as the input
     assert "_dim_" not in out and "out_height" not in out
-    assert "input size:" in out and "672x384 (WIDTHxHEIGHT" in out
+    assert "input size:" in out and "736x416 (WIDTHxHEIGHT" in out
 
 
 def test_no_usable_source_names_each_once(clips: Path, model: Path, tmp_path: Path, capsys) -> None:

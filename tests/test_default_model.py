@@ -29,15 +29,15 @@ def test_contract_metadata_and_shapes(path: Path) -> None:
     model = onnx.load(str(path))
     props = {p.key: p.value for p in model.metadata_props}
     assert CONTRACT_KEYS <= set(props)
-    assert props["amot.contract"] == "1" and props["amot.input_size"] == "384x672"
+    assert props["amot.contract"] == "1" and props["amot.input_size"] == "416x736"
     assert json.loads(props["amot.classes"]) == ["pedestrian", "car", "van", "truck", "bus"]
     assert props["amot.hm_sigmoid"] == "true" and props["amot.wh_format"] == "wh"
     assert props["amot.reid_dim"] == "128" and props["amot.stride"] == "4"
     det = OnnxDetector(path, threads=2)
-    x = np.random.default_rng(0).random((1, 3, 384, 672), dtype=np.float32)
+    x = np.random.default_rng(0).random((1, 3, 416, 736), dtype=np.float32)
     out = det.run(x)
     assert {k: v.shape for k, v in out.items()} == {
-        "hm": (1, 5, 96, 168), "wh": (1, 2, 96, 168), "reg": (1, 2, 96, 168), "id": (1, 128, 96, 168)}
+        "hm": (1, 5, 104, 184), "wh": (1, 2, 104, 184), "reg": (1, 2, 104, 184), "id": (1, 128, 104, 184)}
     assert 0.0 <= out["hm"].min() and out["hm"].max() <= 1.0  # sigmoid inside the graph
     out2 = det.run(np.zeros((1, 3, 256, 448), np.float32))  # dynamic input size
     assert out2["hm"].shape == (1, 5, 64, 112)

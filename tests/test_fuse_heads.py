@@ -79,7 +79,7 @@ def test_bundled_int8_file_is_fused_and_says_so() -> None:
     assert "float head convs fused" in source
     assert fuse_sibling_convs(model) == 0
     split = next(n for n in model.graph.node if n.op_type == "Split")
-    assert set(split.output) >= {"wh", "reg", "id"}
+    assert set(split.output) >= {"wh", "reg"}   # the id conv is int8 since 2026-12-25
 
 
 def test_cli_one_line_error_for_a_file_that_is_not_onnx(tmp_path: Path, capsys) -> None:
