@@ -39,7 +39,7 @@ from export.static_resize import NOTE as STATIC_NOTE
 from export.static_resize import make_upsampling_static
 
 # Outputs kept float by default, per head family: the class scores decide which detections
-# exist, both sensitive to int8 rounding. A CenterNet head's box size and offset too: one
+# exist and are sensitive to int8 rounding. A CenterNet head's box size and offset too: one
 # per-tensor uint8 range spans the smallest pedestrian and the largest bus (in cells), so int8
 # rounding loosened the small boxes, and buses larger than any in the calibration frames were
 # clipped. Measured on amot-synth-s (stage 10, `hard` 3000, 4 x 40 frames;
@@ -47,15 +47,17 @@ from export.static_resize import make_upsampling_static
 # (fp32 model 0.775), bus 0.755 / 0.878 (0.875); AP50 unchanged; network time x1.04.
 # A CenterNet `id` map is int8 since 2026-12-25: measured on amot-synth-s (stage 11 at 736x416,
 # benchmarks/reid.py, `hard` 8000 and `uav` 7000, 3 x 80 frames each) self-localisation and
-# identity accuracy at gaps 1 and 3 moved by at most 0.001, and the network took x0.91 of the
-# time with it float (benchmarks/net_latency.py, interleaved). GFL (NanoDet) keeps its
+# identity accuracy at gaps 1 and 3 moved by at most 0.001, and the network took x0.90-0.91 of
+# the time with it float (benchmarks/net_latency.py, interleaved; benchmarks/results/input_736/);
+# tracking on the fixed split: 52 ID switches against 50 with it float. GFL (NanoDet) keeps its
 # training-free appearance map float: its pooling arithmetic is not a conv output.
 FP32_HEADS: dict[str, tuple[str, ...]] = {"centernet": ("hm", "wh", "reg"), "gfl": ("cls", "id"),
                                           "yolo": ("id",)}
 # Convs that read the network's input image stay float, per head family: a 3-channel int8 conv
 # is a poor fit for onnxruntime's int8 kernels. Measured on amot-synth-s at 736x416: the int8
-# stem took 10 % of the network's time, the float one x0.95 of the whole network time
-# (interleaved). Not measured on the NanoDet conversion, which keeps its int8 stem.
+# stem took 9-10 % of the network's kernel time (benchmarks/net_profile.py), and with it float the
+# network took x0.94-0.95 of the time (two interleaved runs). Not measured on the NanoDet
+# conversion, which keeps its int8 stem.
 FLOAT_IMAGE_CONVS: dict[str, bool] = {"centernet": True, "gfl": False, "yolo": False}
 DEFAULT_FP32_HEADS: tuple[str, ...] = FP32_HEADS["centernet"]
 # The ops that get int8 inputs: the compute ops and the layout ops between them. Measured on the

@@ -8,7 +8,8 @@ The FPN of ``export.jde_small`` upsamples each level to its lateral's size
 Concat -> Resize(sizes). For a contract input (multiples of 32) every level is exactly twice the
 one above, so ``scales = (1, 1, 2, 2)`` gives the same tensor, and onnxruntime runs the nearest
 x2 without the shape arithmetic. Measured on the bundled ``amot-synth-s`` int8 file at 736x416:
-network time x0.96 (``benchmarks/net_latency.py``, interleaved, 100 frames).
+network time x0.96 and x0.99 in two interleaved runs (``benchmarks/net_latency.py``, 100 and 200
+frames; ``benchmarks/results/input_736/``).
 
 The factors are not assumed: they are read from the tensors of one run at the model's input
 size and kept only where a second run, one stride-32 step larger in each axis, gives the same
