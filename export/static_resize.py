@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,7 @@ STEP_PX = 32   # the contract's size multiple: the second check size is one step
 NOTE = "upsampling by constant scales"   # what amot.source says of a rewritten file
 
 
-def _run(model: onnx.ModelProto, input_hw: tuple[int, int], extra: list[str] = ()) -> dict[str, NDArray]:
+def _run(model: onnx.ModelProto, input_hw: tuple[int, int], extra: Sequence[str] = ()) -> dict[str, NDArray]:
     """Every graph output (plus the tensors named in ``extra``) on one fixed random input (1, 3, H, W)."""
     probe = copy.deepcopy(model)
     known = {o.name for o in probe.graph.output}
@@ -68,6 +69,8 @@ def _computed_nearest_resizes(model: onnx.ModelProto) -> list[onnx.NodeProto]:
 
 
 def _integer_factors(shapes: dict[str, NDArray], node: onnx.NodeProto) -> tuple[int, ...] | None:
+    """Per-axis output / input size of Resize ``node`` in one run (``shapes``: tensor name ->
+    its value), or None where an axis is not an integer multiple."""
     src, dst = shapes[node.input[0]].shape, shapes[node.output[0]].shape
     if len(src) != len(dst) or any(d % s for s, d in zip(src, dst)):
         return None
@@ -89,6 +92,10 @@ def prune_dead_nodes(model: onnx.ModelProto) -> int:
     live = [i for i in graph.initializer if i.name in needed]
     del graph.initializer[:]
     graph.initializer.extend(live)
+    produced = {o for n in graph.node for o in n.output} | {i.name for i in graph.input}
+    infos = [v for v in graph.value_info if v.name in produced]   # shapes of tensors still made
+    del graph.value_info[:]
+    graph.value_info.extend(infos)
     return dropped
 
 
