@@ -3,8 +3,8 @@
     python -m export.fuse_heads IN.onnx OUT.onnx
 
 After :func:`export.quantize.quantize_int8` the CenterNet heads' last convs (``hm``, ``wh``,
-``reg``, ``id``) stay float, and each reads the same dequantized stride-4 map: four passes over
-it. One Conv with their output channels stacked, then a Split into the original output names,
+``reg``; until 2026-12-25 ``id`` too) stay float, and each reads the same dequantized stride-4
+map: one pass over it per head. One Conv with their output channels stacked, then a Split into the original output names,
 computes the same dot product for every output channel. Measured on the bundled
 ``amot-synth-s`` int8 file (stage 11): outputs bit-identical to the unfused file on random and
 real frames, network time x0.97 (``benchmarks/net_latency.py``, 150 frames interleaved, twice).

@@ -261,7 +261,10 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path,
         q_model = onnx.load_model(str(q_path))
         check_scales(q_model)
     fused = fuse_sibling_convs(q_model)   # the float head convs read one map: one pass over it
-    static = make_upsampling_static(q_model, meta.input_hw)   # verified: same outputs
+    try:   # verified: same outputs at two sizes, else the graph is left as it is
+        static = make_upsampling_static(q_model, meta.input_hw)
+    except ValueError:
+        static = 0
     note = (f"int8 static QDQ ({'per-channel' if per_channel else 'per-tensor'}"
             f"{', 7-bit weights (reduce_range)' if reduce_range else ''}, "
             f"{len(calib_images)} calibration frames at {hw[0]}x{hw[1]}"
