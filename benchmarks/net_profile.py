@@ -12,6 +12,7 @@ total; the shares are what to read. Writes nothing under ``benchmarks/results`` 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -21,22 +22,32 @@ from pathlib import Path
 
 import onnxruntime as ort
 
-from amot_cli.detect.onnx_model import OnnxDetector, parse_input_size
+from amot_cli.detect.model_meta import ModelMeta
+from amot_cli.detect.onnx_model import parse_input_size
+from amot_cli.detect.preprocess import preprocess
+from amot_cli.errors import AmotError
 from amot_cli.synth import render_frames
 
 KERNEL_SUFFIX = "_kernel_time"
 
 
 def profile(model: str, input_hw: tuple[int, int] | None, runs: int, threads: int) -> tuple[Counter, Counter, float]:
-    """(ms per run by op type, ms per run by (node, op type), total kernel ms per run)."""
-    det = OnnxDetector(model, threads=threads, input_hw=input_hw)
-    tensor, _ = det.preprocess(render_frames("uav", seed=1000, num_frames=1, stride=1)[0])
+    """(ms per run by op type, ms per run by (node, op type), total kernel ms per run). One session,
+    with the runtime's threading (``OnnxDetector``: one inter-op thread, no spinning) and the
+    profiler on; the frame is pre-processed with the runtime's ``preprocess`` from its metadata."""
     opts = ort.SessionOptions()
+    opts.log_severity_level = 3
     opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     opts.enable_profiling = True
     with tempfile.TemporaryDirectory(prefix="amot-prof-") as tmp:
         opts.profile_file_prefix = os.path.join(tmp, "prof")
         sess = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+        meta = ModelMeta.from_props(dict(sess.get_modelmeta().custom_metadata_map), model)
+        if input_hw:
+            meta = dataclasses.replace(meta, input_hw=input_hw)
+        tensor, _ = preprocess(render_frames("uav", seed=1000, num_frames=1, stride=1)[0], meta)
         name = sess.get_inputs()[0].name
         for _ in range(runs):
             sess.run(None, {name: tensor})
@@ -65,7 +76,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.model}: no such file", file=sys.stderr)
         return 1
     hw = parse_input_size(args.input_size) if args.input_size else None
-    by_op, by_node, total = profile(args.model, hw, args.runs, args.threads)
+    try:
+        by_op, by_node, total = profile(args.model, hw, args.runs, args.threads)
+    except AmotError as exc:   # not a contract model (the message names it)
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     size = f"{hw[1]}x{hw[0]}" if hw else "its default input"
     lines = [f"Kernel time of `{Path(args.model).name}` at {size}, {args.runs} runs, {args.threads} threads: "
              f"{total:.2f} ms per run (profiler on)", "",
