@@ -280,3 +280,49 @@ def test_visibility_counts_vehicles_painted_over_a_vehicle() -> None:
     area = 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
     assert body_px(free) > 0.4 * area      # an uncovered car shows its body colour (roof, glass: not)
     assert body_px(i) <= 2                 # a covered one: at most an edge pixel
+
+
+def test_a_tree_hides_the_upright_figure_it_is_painted_over() -> None:
+    """Pedestrians are drawn upright from their ground point, and trees are painted over every
+    body, so visibility follows the figure in the image, not the ground point: a pedestrian
+    whose feet stand just below a canopy's lower edge is painted over (too hidden to evaluate),
+    one whose feet are just inside its upper edge shows its whole torso (visible). Both are
+    checked against the drawn pixels."""
+    from amot_cli.synth.render import draw_frame
+
+    cfg = get_preset("hard").with_overrides(noise_std=0.0, blur_prob=0.0, illumination_amp=0.0, num_bridges=0)
+    scene = SyntheticScene(cfg, 5)
+    tr = scene.traffic
+    scene.next_frame(render=False)
+    m = scene._prev_matrix
+    zoom = float(np.hypot(m[0, 0], m[1, 0]))
+    to_world = lambda xy: (np.asarray(xy, float) - m[:, 2]) @ np.linalg.inv(m[:, :2]).T  # noqa: E731
+    w, h = scene.size
+    centre_px = np.array([w / 2, h / 2])
+    trees = scene.occluders.trees_xyr
+    trees[1:, :2] = -1e5                                # one tree, in the middle of the view
+    trees[0, :2], trees[0, 2] = to_world(centre_px), 60.0 / zoom
+    peds = np.flatnonzero(tr.classes == 1)
+    below, above = int(peds[0]), int(peds[1])
+    tr.pos[:] = -1e5                                    # nothing else in view
+    tr.pos[below] = to_world(centre_px + (0.0, 61.0))   # feet 1 px below the canopy, body under it
+    tr.pos[above] = to_world(centre_px + (0.0, -59.0))  # feet 1 px inside its top edge, body above
+    polys, upright = scene.frame_polygons()
+    assert polys[below, :, 1].min() < centre_px[1] + 60 - 10   # the figure reaches into the canopy
+    ids, _, _, vis, _ = scene._annotate(polys, upright)
+    vis_of = {int(i): float(v) for i, v in zip(ids, vis)}
+    assert vis_of[int(tr.ids[below])] < cfg.min_visibility
+    assert vis_of[int(tr.ids[above])] >= 0.75
+    magenta = np.array([255.0, 0.0, 255.0])
+    for k in (below, above):
+        tr.colour[k], tr.marking[k] = magenta, -1
+    image, _ = draw_frame(scene, m, polys, upright, np.ones(len(polys), bool))
+    torso = np.all(image == magenta.astype(np.uint8), axis=2)
+
+    def torso_px(k: int) -> int:
+        x1, y1 = np.floor(polys[k].min(0)).astype(int)
+        x2, y2 = np.ceil(polys[k].max(0)).astype(int)
+        return int(torso[y1:y2, x1:x2].sum())
+
+    assert torso_px(below) == 0
+    assert torso_px(above) > 0.5 * 0.4 * float(np.prod(polys[above].max(0) - polys[above].min(0)))

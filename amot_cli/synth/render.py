@@ -16,8 +16,11 @@ VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
 #: objects drawn over an object, not only trees and bridges; 4: vehicles no longer drive through
 #: each other: they brake for the body ahead in their path and give way at intersections; 5: the
 #: first frame's view lies in the camera's range, so frame 2 no longer jumps; the blur and noise
-#: draw from their own generator, so a scene made without drawing has the same ground truth)
-RENDER_VERSION = 5
+#: draw from their own generator, so a scene made without drawing has the same ground truth;
+#: 6: a pedestrian is hidden where its drawn upright body lies under a tree or bridge, not where
+#: its ground point does: a figure standing just below a canopy in the image was counted
+#: visible while the canopy painted over it)
+RENDER_VERSION = 6
 #: body sample points, in half-axis units of each object's drawn quad: a 5 x 5 grid over 80 %
 #: of its length and width, row-major (rows along the width axis), as the occluder test's
 BODY_GRID = np.linspace(-0.8, 0.8, 5)
@@ -108,6 +111,16 @@ def draw_order(polys: NDArray[np.float64], upright: NDArray[np.bool_], size: tup
     return np.flatnonzero(in_view & ~upright).tolist() + np.flatnonzero(in_view & upright).tolist()
 
 
+def body_points(polys: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 4, 2) quads, corners in order around each -> (N, 25, 2) body sample points in the same
+    coordinates: ``BODY_GRID`` in half-axis units along each quad's first edge (columns) and its
+    last edge (rows), row-major. The drawn quad of every object, upright pedestrians included."""
+    c = polys.mean(1)
+    u, v = (polys[:, 1] - polys[:, 0]) / 2, (polys[:, 3] - polys[:, 0]) / 2   # half axes
+    gu, gv = np.meshgrid(BODY_GRID, BODY_GRID)                    # gu along the first axis, per column
+    return c[:, None] + gu.ravel()[None, :, None] * u[:, None] + gv.ravel()[None, :, None] * v[:, None]
+
+
 def drawn_over(polys: NDArray[np.float64], order: list[int]) -> NDArray[np.bool_]:
     """(N, 25) True where an object's body sample point (``BODY_GRID`` over its quad, row-major)
     lies inside the quad of an object drawn after it; objects not drawn are all False.
@@ -126,10 +139,7 @@ def drawn_over(polys: NDArray[np.float64], order: list[int]) -> NDArray[np.bool_
     under, over = np.nonzero(np.triu(overlap, k=1))               # pairs: `over` drawn after `under`
     if not len(under):
         return out
-    c = q[under].mean(1)
-    u, v = (q[under, 1] - q[under, 0]) / 2, (q[under, 3] - q[under, 0]) / 2   # half axes
-    gu, gv = np.meshgrid(BODY_GRID, BODY_GRID)                    # gu along the first axis, per column
-    pts = c[:, None] + gu.ravel()[None, :, None] * u[:, None] + gv.ravel()[None, :, None] * v[:, None]
+    pts = body_points(q[under])                                   # (K, 25, 2)
     quad = q[over]                                                # (K, 4, 2)
     edges = np.roll(quad, -1, axis=1) - quad
     rel = pts[:, :, None, :] - quad[:, None, :, :]                # (K, 25, 4, 2)

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amot_cli.synth.presets import SceneConfig
-from amot_cli.synth.render import BODY_GRID, draw_order, drawn_over
+from amot_cli.synth.render import body_points, draw_order, drawn_over
 from amot_cli.synth.traffic import Traffic
 from amot_cli.synth.world import PEDESTRIAN, build_roads, paint_ground, place_occluders
 
@@ -185,17 +185,19 @@ class SyntheticScene:
 
     def hidden_body_points(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]
                            ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """Each agent's 5x5 body sample points (``BODY_GRID``, row-major): (N, 25) under a tree or
-        bridge (tested in world coordinates; a pedestrian's points lie on its ground footprint
-        line), and (N, 25) under an object drawn after it (``render.drawn_over``, image px).
-        polys, upright: as ``frame_polygons``."""
-        tr = self.traffic
-        gx, gy = np.meshgrid(BODY_GRID / 2, BODY_GRID / 2)
-        cos, sin = np.cos(tr.heading)[:, None], np.sin(tr.heading)[:, None]
-        lx, ly = gx.ravel()[None] * tr.size_px[:, 0:1], gy.ravel()[None] * tr.size_px[:, 1:2]
-        ly = np.where(upright[:, None], 0.0, ly)  # pedestrians: the ground footprint line
-        pts = np.stack([tr.pos[:, 0:1] + lx * cos - ly * sin, tr.pos[:, 1:2] + lx * sin + ly * cos], -1)
-        return self.occluders.covered(pts), drawn_over(polys, draw_order(polys, upright, self.size))
+        """Each agent's 5x5 body sample points (``render.body_points`` over its drawn quad):
+        (N, 25) under a tree or bridge, and (N, 25) under an object drawn after it
+        (``render.drawn_over``). polys, upright: as ``frame_polygons`` (the last frame's camera).
+
+        Trees and bridges are painted over every body, so a point is hidden where it lies under
+        one in the image. The points are mapped back through the camera's affine matrix and
+        tested in world coordinates, where the occluders are defined; for a vehicle, drawn flat
+        through that matrix, this is the world test of its footprint; an upright pedestrian's
+        points cover its figure from feet to head."""
+        m = self._prev_matrix
+        pts_px = body_points(polys)                                          # (N, 25, 2)
+        pts_world = (pts_px - m[:, 2]) @ np.linalg.inv(m[:, :2]).T
+        return self.occluders.covered(pts_world), drawn_over(polys, draw_order(polys, upright, self.size))
 
     def _annotate(self, polys: NDArray[np.float64], upright: NDArray[np.bool_]):
         """Boxes clipped to the image, visibility = unoccluded share x inside-image share. A body

@@ -24,6 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
 from amot_cli.metrics.detection import iou_xyxy  # noqa: E402
+from amot_cli.synth import RENDER_VERSION  # noqa: E402
 from benchmarks.detection_ap import LOW, evaluated, input_side_px, load_frames  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[3] / "models" / "amot-synth-s-int8.onnx"
@@ -45,11 +46,15 @@ def outcome(gt_xyxy, ped_xyxy, cell_img_px: float) -> str:
     return "misplaced box" if dist.min() <= 1.0 else "no box"
 
 
-def count(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector) -> Counter:
+def count(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector
+          ) -> tuple[Counter, dict[tuple[str, str], Counter]]:
     """(size 'small' | 'large', outcome[, 'neighbour' | 'hidden']) -> pedestrians; (size, 'hidden')
-    counts every evaluated one that is partly hidden."""
+    counts every evaluated one that is partly hidden. And (size, outcome) -> frames per distinct
+    pedestrian (sequence, id) for the two miss outcomes: consecutive frames of one object are
+    not independent misses."""
     counts: Counter = Counter()
-    for image, f, min_vis, _ in load_frames(preset, seed, num_seqs, frames):
+    objects: dict[tuple[str, str], Counter] = {}
+    for image, f, min_vis, seq in load_frames(preset, seed, num_seqs, frames):
         tensor, lb = det.preprocess(image)
         d, _ = det.decode(det.run(tensor), lb, image.shape[:2])
         keep, g, gt = evaluated(d.boxes_xyxy, f)
@@ -67,27 +72,34 @@ def count(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector)
                 near = np.hypot(*(ped_centres - centre).T) / cell_img_px
                 counts[size, result, "neighbour"] += int(((near > 1e-6) & (near < 1.5)).any())
                 counts[size, result, "hidden"] += int(visibility[i] < 0.99)
-    return counts
+                objects.setdefault((size, result), Counter())[seq, int(f.ids[g][i])] += 1
+    return counts, objects
 
 
 def main(model: Path, specs: list[str]) -> None:
     det = OnnxDetector(str(model), threads=2, min_score=LOW)
-    print(f"Pedestrians at any score above {LOW} (`{model.name}`, renderer version 5); small = under "
-          f"{SMALL_PX:g} input px. Missed ones: with another pedestrian within 1.5 cells / partly hidden.\n")
+    print(f"Pedestrians at any score above {LOW} (`{model.name}`, renderer version {RENDER_VERSION}); small = under "
+          f"{SMALL_PX:g} input px. Missed ones: with another pedestrian within 1.5 cells / partly hidden. "
+          "Distinct: how many different pedestrians the misses of a kind are, and the most frames "
+          "one of them is missed in.\n")
     print("| set | size | pedestrians | found (IoU >= 0.5) | misplaced box (centre <= 1 cell) | no box | "
-          "missed with a neighbour | missed, partly hidden | all, partly hidden |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "missed with a neighbour | missed, partly hidden | all, partly hidden | misplaced: distinct / "
+          "most frames of one | no box: distinct / most frames of one |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for spec in specs:
         preset, seed, num_seqs, frames = spec.split(":")
-        c = count(preset, int(seed), int(num_seqs), int(frames), det)
+        c, objects = count(preset, int(seed), int(num_seqs), int(frames), det)
         for size in ("small", "large"):
             total = sum(c[size, o] for o in OUTCOMES)
             missed = total - c[size, "found"]
             share = [f"{c[size, o]} ({c[size, o] / max(total, 1):.3f})" for o in OUTCOMES]
             neighbour = sum(c[size, o, "neighbour"] for o in OUTCOMES[1:])
             hidden = sum(c[size, o, "hidden"] for o in OUTCOMES[1:])
+            distinct = [objects.get((size, o), Counter()) for o in OUTCOMES[1:]]
+            spread = [f"{len(d)} / {max(d.values(), default=0)}" for d in distinct]
             print(f"| `{preset}` {seed} x {num_seqs} x {frames} | {size} | {total} | {' | '.join(share)} | "
-                  f"{neighbour} of {missed} | {hidden} of {missed} | {c[size, 'hidden']} of {total} |")
+                  f"{neighbour} of {missed} | {hidden} of {missed} | {c[size, 'hidden']} of {total} | "
+                  f"{' | '.join(spread)} |")
 
 
 if __name__ == "__main__":
