@@ -299,6 +299,7 @@ def test_a_tree_hides_the_upright_figure_it_is_painted_over() -> None:
     to_world = lambda xy: (np.asarray(xy, float) - m[:, 2]) @ np.linalg.inv(m[:, :2]).T  # noqa: E731
     w, h = scene.size
     centre_px = np.array([w / 2, h / 2])
+    assert not len(scene.occluders.bridges_xyxy)        # the only occluder is the tree below
     trees = scene.occluders.trees_xyr
     trees[1:, :2] = -1e5                                # one tree, in the middle of the view
     trees[0, :2], trees[0, 2] = to_world(centre_px), 60.0 / zoom
