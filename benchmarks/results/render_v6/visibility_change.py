@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from amot_cli.synth import SyntheticScene, get_preset  # noqa: E402
-from amot_cli.synth.render import BODY_GRID  # noqa: E402
+from amot_cli.synth.render import BODY_GRID, draw_order, drawn_over  # noqa: E402
 from amot_cli.synth.scene import inside_share  # noqa: E402
 from amot_cli.synth.writer import sequence_seed  # noqa: E402
 
@@ -36,7 +36,7 @@ def version5_visibility(scene: SyntheticScene) -> np.ndarray:
     lx, ly = gx.ravel()[None] * tr.size_px[:, 0:1], gy.ravel()[None] * tr.size_px[:, 1:2]
     ly = np.where(upright[:, None], 0.0, ly)  # pedestrians: the ground footprint line
     pts = np.stack([tr.pos[:, 0:1] + lx * cos - ly * sin, tr.pos[:, 1:2] + lx * sin + ly * cos], -1)
-    _, over = scene.hidden_body_points(polys, upright)
+    over = drawn_over(polys, draw_order(polys, upright, scene.size))   # the same in both versions
     return (1.0 - (scene.occluders.covered(pts) | over).mean(1)) * inside_share(polys, scene.size)
 
 
