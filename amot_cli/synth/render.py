@@ -84,21 +84,32 @@ def _draw_vehicle(img, poly, cls, colour, marking, marking_pos, zoom) -> None:
         _fill(img, _shrink(poly, 0.1, 0.35, marking_pos), MARKINGS_BGR[marking])
 
 
-def _draw_pedestrian(img, poly, colour, marking) -> None:
+def pedestrian_shapes(poly: NDArray[np.float64]) -> dict[str, tuple]:
+    """The drawn parts of an upright pedestrian whose (4, 2) image-px quad is ``poly``, in
+    OpenCV's 4-bit fixed point (1/16 px): "legs", "torso" and "marking" rectangles as two
+    corners each, "head" a circle as (centre, radius), and "shadow" an ellipse as (centre, half
+    axes). The one geometry the painter (``_draw_pedestrian``) and pixel-level checks share."""
     x1, y1 = poly[:, 0].min(), poly[:, 1].min()
     x2, y2 = poly[:, 0].max(), poly[:, 1].max()
     w, h = x2 - x1, y2 - y1
     s = 16
-    r = lambda a, b, c, d, col: cv2.rectangle(  # noqa: E731
-        img, (int(a * s), int(b * s)), (int(c * s), int(d * s)), tuple(float(v) for v in col), -1, cv2.LINE_AA, 4)
-    cv2.ellipse(img, (int((x1 + w * 0.8) * s), int(y2 * s)), (int(w * 0.7 * s), int(h * 0.12 * s)), 0, 0, 360,
-                _SHADOW, -1, cv2.LINE_AA, 4)
-    r(x1 + w * 0.2, y1 + h * 0.55, x2 - w * 0.2, y2, (45, 45, 60))                 # legs
-    r(x1, y1 + h * 0.2, x2, y1 + h * 0.6, colour)                                     # torso
-    cv2.circle(img, (int((x1 + w / 2) * s), int((y1 + h * 0.11) * s)), int(max(w * 0.32, 1) * s),
-               (120, 150, 190), -1, cv2.LINE_AA, 4)                                   # head
+    rect = lambda a, b, c, d: ((int(a * s), int(b * s)), (int(c * s), int(d * s)))  # noqa: E731
+    return {"shadow": ((int((x1 + w * 0.8) * s), int(y2 * s)), (int(w * 0.7 * s), int(h * 0.12 * s))),
+            "legs": rect(x1 + w * 0.2, y1 + h * 0.55, x2 - w * 0.2, y2),
+            "torso": rect(x1, y1 + h * 0.2, x2, y1 + h * 0.6),
+            "head": ((int((x1 + w / 2) * s), int((y1 + h * 0.11) * s)), int(max(w * 0.32, 1) * s)),
+            "marking": rect(x1 + w * 0.25, y1 + h * 0.3, x2 - w * 0.25, y1 + h * 0.42)}
+
+
+def _draw_pedestrian(img, poly, colour, marking) -> None:
+    p = pedestrian_shapes(poly)
+    col = lambda c: tuple(float(v) for v in c)  # noqa: E731
+    cv2.ellipse(img, *p["shadow"], 0, 0, 360, _SHADOW, -1, cv2.LINE_AA, 4)
+    cv2.rectangle(img, *p["legs"], col((45, 45, 60)), -1, cv2.LINE_AA, 4)
+    cv2.rectangle(img, *p["torso"], col(colour), -1, cv2.LINE_AA, 4)
+    cv2.circle(img, *p["head"], (120, 150, 190), -1, cv2.LINE_AA, 4)
     if marking >= 0:
-        r(x1 + w * 0.25, y1 + h * 0.3, x2 - w * 0.25, y1 + h * 0.42, MARKINGS_BGR[marking])
+        cv2.rectangle(img, *p["marking"], col(MARKINGS_BGR[marking]), -1, cv2.LINE_AA, 4)
 
 
 def draw_order(polys: NDArray[np.float64], upright: NDArray[np.bool_], size: tuple[int, int]) -> list[int]:
