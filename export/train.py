@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import cv2
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
@@ -114,6 +115,8 @@ class _Batches(IterableDataset):
 
     def __iter__(self):
         info = get_worker_info()
+        if info is not None:  # one of many loader processes: one OpenCV thread each (torch sets its
+            cv2.setNumThreads(1)  # own to 1 there), or N workers start N x cores threads
         seed = self.seed * 1000 + (info.id if info else 0)
         sources, weights = build_sources(self.cfg, seed)
         scfg = SamplerConfig(input_hw=self.cfg.input_hw, crop_hw=self.cfg.crop_hw, max_gap=self.cfg.max_gap,

@@ -79,3 +79,21 @@ def test_info_lists_the_bundled_models_by_short_name(capsys: pytest.CaptureFixtu
     listed = out.split("bundled models:", 1)[1]
     assert "coco (default): amot-coco-nanodet-int8.onnx" in listed
     assert "synth: amot-synth-s-int8.onnx" in listed and "synthetic benchmark only" in listed
+
+
+def test_python_dash_m_runs_the_amot_command(tmp_path: Path) -> None:
+    """``python -m amot_cli`` is the ``amot`` command where the package is only on the path
+    (a checkout on PYTHONPATH, as on a machine without pip access)."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    done = subprocess.run([sys.executable, "-m", "amot_cli", "synth", str(tmp_path / "s"), "--preset", "easy",
+                           "--num-seqs", "1", "--frames", "2"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert len(list((tmp_path / "s").rglob("*.jpg"))) == 2
+    bad = subprocess.run([sys.executable, "-m", "amot_cli", "track", str(tmp_path / "missing.mp4")], cwd=tmp_path,
+                         env=env, capture_output=True, text=True)
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr
