@@ -5,8 +5,9 @@
 # (reid.md/json), the traffic statistics and where hard's small pedestrians are missed
 # (ped_misses.md); run_all.py writes benchmarks/results/*.md and
 # RESULTS-level tables as always, the two held-out seed pairs go to results/heldout_seeds/;
-# logs and the peers' exported detections go to RUNS (default runs/rerun). Tracking first:
-# it is what the renderer change is most likely to move.
+# logs and the peers' exported detections go to RUNS (default runs/rerun); HELDOUT_PAIRS
+# (default "2100:3100 2200:3200") names the held-out uav:hard seed pairs. Tracking first: it is
+# what the renderer change is most likely to move.
 set -e
 OUT=${1:?usage: rerun_synthetic.sh OUT [MODEL] [RUNS]}; N=${2:-models/amot-synth-s-int8.onnx}; L=${3:-runs/rerun}
 PEERS=${PEERS_PYTHON:-/tmp/peers-venv/bin/python}
@@ -14,7 +15,7 @@ R=benchmarks/results
 mkdir -p "$OUT" "$L"
 python benchmarks/run_all.py --skip-speed --peers-python "$PEERS" > "$L/ra.log" 2>&1
 echo "run_all $(date +%T)"
-for pair in 2100:3100 2200:3200; do
+for pair in ${HELDOUT_PAIRS:-2100:3100 2200:3200}; do
   IFS=: read -r u h <<< "$pair"
   python benchmarks/run_all.py --skip-speed --split-seeds "uav=$u,hard=$h" --out "$R/heldout_seeds/uav${u}_hard$h" \
       --peers-dir "$L/peers-$u" --peers-python "$PEERS" > "$L/ra-seeds-$u.log" 2>&1

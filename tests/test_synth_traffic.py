@@ -1,5 +1,6 @@
 """The synthetic traffic: agents brake for the body ahead in their path and give way at
-intersections, so vehicles do not drive through each other (renderer version 4)."""
+intersections, so vehicles do not drive through each other (renderer version 4), nor through
+pedestrians, and pedestrians do not walk through vehicles (version 7)."""
 from __future__ import annotations
 
 import cv2
@@ -37,6 +38,11 @@ def _traffic(roads: RoadGrid, n: int) -> Traffic:
     return tr
 
 
+def _make_pedestrian(tr: Traffic, i: int) -> None:
+    tr.classes[i] = PEDESTRIAN
+    tr.size_px[i] = (0.75 * PPM, 1.7 * PPM)       # 10.5 x 23.8 px (world.PEDESTRIAN_SIZE_M)
+
+
 def _put(tr: Traffic, i: int, xy: tuple[float, float], d: int, speed_m_s: float) -> None:
     """Agent ``i`` at ``xy`` heading ``d`` (0 E, 1 W, 2 S, 3 N) at ``speed_m_s``."""
     tr.pos[i] = xy
@@ -46,8 +52,10 @@ def _put(tr: Traffic, i: int, xy: tuple[float, float], d: int, speed_m_s: float)
 
 
 def _overlap(tr: Traffic, i: int, j: int) -> float:
-    """Area (px^2) shared by the footprints of agents i and j."""
-    rects = [((*tr.pos[k],), (*tr.size_px[k],), float(np.degrees(tr.heading[k]))) for k in (i, j)]
+    """Area (px^2) shared by the footprints of agents i and j (a pedestrian's: its width squared,
+    as the traffic's)."""
+    sides = [(tr.size_px[k, 0],) * 2 if tr.classes[k] == PEDESTRIAN else tuple(tr.size_px[k]) for k in (i, j)]
+    rects = [((*tr.pos[k],), side, float(np.degrees(tr.heading[k]))) for k, side in zip((i, j), sides)]
     kind, pts = cv2.rotatedRectangleIntersection(*rects)
     return 0.0 if kind == cv2.INTERSECT_NONE or pts is None else float(cv2.contourArea(pts))
 
@@ -117,23 +125,86 @@ def test_the_later_of_two_cars_nearing_an_intersection_gives_way() -> None:
     assert tr.pos[1, 1] > 500 + reach + 32                # and then crosses
 
 
-@pytest.mark.parametrize("preset, limit", [("hard", 0.05), ("uav", 0.01)])
-def test_few_vehicles_overlap_in_busy_scenes(preset: str, limit: float) -> None:
+@pytest.mark.parametrize("preset, seeds, limit", [("hard", (3000,), 0.05), ("uav", (11000, 11001, 11002), 0.01)])
+def test_few_vehicles_overlap_in_busy_scenes(preset: str, seeds: tuple[int, ...], limit: float) -> None:
     """Share of the vehicle-frames (every moving or parked vehicle in the world) whose footprint
-    overlaps another vehicle's: about 0.28 (hard) and 0.14 (uav) before renderer version 4,
-    0.010 and 0.004 with it (200 frames, seeds 3000 / 11000). What is left is mostly gridlock
-    inside an intersection, which a vehicle held 2 s resolves by squeezing through."""
-    scene = SyntheticScene(get_preset(preset), 3000 if preset == "hard" else 11000)
-    tr = scene.traffic
+    overlaps another vehicle's: about 0.28 (hard) and 0.14 (uav) before renderer version 4;
+    0.010 and 0.005 with version 6 (200 frames, seed 3000 / seeds 11000-11002), 0.018 and 0.005
+    with version 7, whose vehicles also wait for pedestrians. What is left is mostly gridlock
+    inside an intersection, which a vehicle held 2 s resolves by squeezing through, and a turn
+    across the next lane. One seed's share swings with such a gridlock (`uav` 11000 alone:
+    0.004 with version 6, 0.014 with version 7), so `uav` takes three."""
     hit, total = 0, 0
+    for seed in seeds:
+        scene = SyntheticScene(get_preset(preset), seed)
+        tr = scene.traffic
+        for _ in range(200):
+            scene.next_frame(render=False)
+            veh = np.flatnonzero((tr.classes != PEDESTRIAN) & (tr.pos[:, 0] > -1e5))   # not waiting outside
+            radius = 0.5 * np.hypot(tr.size_px[veh, 0], tr.size_px[veh, 1])
+            dist = np.linalg.norm(tr.pos[veh, None] - tr.pos[None, veh], axis=2)
+            touching = set()
+            for i, j in np.argwhere(np.triu(dist < radius[:, None] + radius[None], 1)):
+                if _overlap(tr, veh[i], veh[j]) >= 1.0:
+                    touching |= {i, j}
+            hit, total = hit + len(touching), total + len(veh)
+    assert hit / total < limit
+
+
+def test_a_car_waits_for_a_pedestrian_crossing_its_lane() -> None:
+    """A pedestrian walks south at 1.3 m/s across a one-lane-each-way road (carriageway y 451-549)
+    on the crosswalk line x = 1066.5, about to enter the eastbound lane (its band y 506-543 for
+    these two bodies); an eastbound car at 10 m/s, 9 m short of it, brakes,
+    waits while the pedestrian is in its lane, and goes on once it has passed. The two never
+    overlap (until version 7 the car drove through)."""
+    tr = _traffic(RoadGrid([(500.0, 1)], [(1000.0, 1)], LANE, SIDEWALK), 2)
+    _make_pedestrian(tr, 0)
+    _put(tr, 0, (1066.5, 495.0), 2, 1.3)              # on the carriageway, entering the car's lane
+    _put(tr, 1, (1066.5 - 5.25 - 9 * PPM - 31.5, 524.5), 0, 10.0)
+    waited = False
+    for _ in range(300):
+        tr.step()
+        assert _overlap(tr, 0, 1) == 0.0
+        waited |= tr.cur_speed[1] == 0.0
+    assert waited
+    assert tr.pos[0, 1] > 549 and tr.pos[1, 0] > 1066.5 + 40     # both went on
+
+
+def test_a_pedestrian_waits_at_the_kerb_for_a_car() -> None:
+    """A pedestrian walking south reaches the kerb of the road (y 451) as an eastbound car at
+    10 m/s comes within 1 s of the crossing: the pedestrian stops before the carriageway, the
+    car passes without slowing, then the pedestrian crosses. They never overlap."""
+    tr = _traffic(RoadGrid([(500.0, 1)], [(1000.0, 1)], LANE, SIDEWALK), 2)
+    _make_pedestrian(tr, 0)
+    _put(tr, 0, (1066.5, 451.0 - 1.5 * PPM - 12.0), 2, 1.3)   # its front 1.5 m from the kerb
+    _put(tr, 1, (1000 - LANE - SIDEWALK - 8 * PPM - 31.5, 524.5), 0, 10.0)
+    v_car, stood = [tr.cur_speed[1]], False
+    for _ in range(300):
+        tr.step()
+        assert _overlap(tr, 0, 1) == 0.0
+        v_car.append(tr.cur_speed[1])
+        stood |= tr.cur_speed[0] == 0.0 and tr.pos[1, 0] < 1066.5
+        if tr.pos[1, 0] < 1066.5 - 40:                              # the car not yet past
+            assert tr.pos[0, 1] + 12.0 <= 451.0                     # the pedestrian off the road
+    assert stood and min(v_car) == pytest.approx(v_car[0])
+    assert tr.pos[0, 1] > 549
+
+
+def test_pedestrians_seldom_stand_on_a_vehicle_in_busy_scenes() -> None:
+    """Share of the pedestrian-frames whose ground point lies on a vehicle's footprint, `hard`
+    seed 3000, 200 frames: 0.017 before version 7 (neither kind heeded the other, and a
+    pedestrian could start inside a crossing), 0.0006 with it. What is left is the rear of a long
+    vehicle swinging over the corner of a sidewalk as it turns."""
+    scene = SyntheticScene(get_preset("hard"), 3000)
+    tr = scene.traffic
+    on, total = 0, 0
     for _ in range(200):
         scene.next_frame(render=False)
-        veh = np.flatnonzero((tr.classes != PEDESTRIAN) & (tr.pos[:, 0] > -1e5))   # not waiting outside
-        radius = 0.5 * np.hypot(tr.size_px[veh, 0], tr.size_px[veh, 1])
-        dist = np.linalg.norm(tr.pos[veh, None] - tr.pos[None, veh], axis=2)
-        touching = set()
-        for a, b in np.argwhere(np.triu(dist < radius[:, None] + radius[None], 1)):
-            if _overlap(tr, veh[a], veh[b]) >= 1.0:
-                touching |= {a, b}
-        hit, total = hit + len(touching), total + len(veh)
-    assert hit / total < limit
+        ped = np.flatnonzero((tr.classes == PEDESTRIAN) & (tr.pos[:, 0] > -1e5))
+        veh = np.flatnonzero((tr.classes != PEDESTRIAN) & (tr.pos[:, 0] > -1e5))
+        d = tr.pos[ped][:, None, :] - tr.pos[veh][None]
+        cos, sin = np.cos(tr.heading[veh]), np.sin(tr.heading[veh])
+        along, across = d[..., 0] * cos + d[..., 1] * sin, -d[..., 0] * sin + d[..., 1] * cos
+        on += int(((np.abs(along) < tr.size_px[veh, 0] / 2) & (np.abs(across) < tr.size_px[veh, 1] / 2)).any(1).sum())
+        total += len(ped)
+    assert on / total < 0.003

@@ -49,9 +49,10 @@ LIST_QUIRKS = ("refound_after_expiry", "lost_again_dropped")
 
 
 # seeds whose scenes drive every event in the reference (renderer version 5 moved `hard`'s: 14 -> 23;
-# version 6 `uav`'s: 11 -> 13, where 11 no longer drops a duplicate Tracked track)
+# version 6 `uav`'s: 11 -> 13, where 11 no longer drops a duplicate Tracked track; version 7 back
+# to 11, where 13 no longer does)
 @pytest.mark.parametrize("seed, preset, per_class, frames, events", [
-    (13, "uav", False, 120, BOOKKEEPING), (23, "hard", True, 60, BOOKKEEPING + LIST_QUIRKS)])
+    (11, "uav", False, 120, BOOKKEEPING), (23, "hard", True, 60, BOOKKEEPING + LIST_QUIRKS)])
 def test_fairmot_preset_gives_fairmots_ids_frame_by_frame(seed, preset, per_class, frames,
                                                           events):
     scene = _scene(seed, preset, frames)

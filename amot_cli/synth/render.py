@@ -19,8 +19,13 @@ VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
 #: draw from their own generator, so a scene made without drawing has the same ground truth;
 #: 6: a pedestrian is hidden where its drawn upright body lies under a tree or bridge, not where
 #: its ground point does: a figure standing just below a canopy in the image was counted
-#: visible while the canopy painted over it)
-RENDER_VERSION = 6
+#: visible while the canopy painted over it; 7: vehicles and pedestrians heed each other: a
+#: vehicle waits for a pedestrian in its path or on the carriageway of its next crossing, a
+#: pedestrian for a vehicle in its path or nearing the carriageway it is about to cross, and no
+#: pedestrian starts inside a crossing -- 1-2 % of pedestrian-frames stood on a vehicle's roof;
+#: the camera draws from its own generator, so a traffic change no longer moves it, and a jump
+#: towards the world's edge goes the other way instead of being undone by the clamp)
+RENDER_VERSION = 7
 #: body sample points, in half-axis units of each object's drawn quad: a 5 x 5 grid over 80 %
 #: of its length and width, row-major (rows along the width axis), as the occluder test's
 BODY_GRID = np.linspace(-0.8, 0.8, 5)

@@ -67,6 +67,10 @@ class SyntheticScene:
         #: the drawing's random effects (blur, noise) have their own stream, so that the world,
         #: traffic and camera -- the ground truth -- are the same with ``render=False``
         self.effects_rng = np.random.default_rng([seed, 1])
+        #: and the camera (its path, jumps, JPEG quality and noise patterns) has its own, so that a
+        #: change to how the traffic moves does not move the camera (up to renderer version 6 it
+        #: drew from the traffic's stream)
+        self.camera_rng = cam = np.random.default_rng([seed, 2])
         w, h = size
         self.world_wh = (int(w * cfg.world_scale), int(h * cfg.world_scale))
         self.roads = build_roads(self.world_wh, cfg, rng)
@@ -75,16 +79,16 @@ class SyntheticScene:
         self.parking_xyxy = self._parking_lots()
         self.traffic = Traffic(self.world_wh, self.roads, cfg, fps, rng, self.parking_xyxy)
         ww, wh = self.world_wh
-        self.centre = np.array([ww / 2, wh / 2]) + rng.uniform(-0.1, 0.1, 2) * self.world_wh
-        angle = rng.uniform(0, 2 * np.pi)
+        self.centre = np.array([ww / 2, wh / 2]) + cam.uniform(-0.1, 0.1, 2) * self.world_wh
+        angle = cam.uniform(0, 2 * np.pi)
         self.pan_dir = np.array([np.cos(angle), np.sin(angle)])
         # the first frame's view already lies in the camera's range (up to renderer version 4 it
         # could start outside, and the clamp of the first move moved it by up to 300 px on frame 2)
         self._clamp_centre()
-        self.rot0 = rng.uniform(-np.pi, np.pi) if cfg.rotation_deg_per_s > 0 else 0.0
-        self.phase = rng.uniform(0, 2 * np.pi, 3)
-        self.jpeg_q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
-        self.noise = [rng.normal(0, cfg.noise_std, (h + 16, w + 16, 3)).astype(np.int16) for _ in range(2)]
+        self.rot0 = cam.uniform(-np.pi, np.pi) if cfg.rotation_deg_per_s > 0 else 0.0
+        self.phase = cam.uniform(0, 2 * np.pi, 3)
+        self.jpeg_q = int(cam.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+        self.noise = [cam.normal(0, cfg.noise_std, (h + 16, w + 16, 3)).astype(np.int16) for _ in range(2)]
         for _ in range(int(TRAFFIC_WARMUP_S * fps)):
             self.traffic.step()
         self.frame_index = 0
@@ -117,24 +121,42 @@ class SyntheticScene:
         return np.hstack([a, (np.array([w / 2, h / 2]) - a @ self.centre)[:, None]])
 
     def _move_camera(self) -> None:
-        cfg, rng = self.cfg, self.rng
+        cfg, rng = self.cfg, self.camera_rng
         self.pan_dir = self.pan_dir + rng.normal(0, 0.03, 2)
         self.pan_dir /= np.linalg.norm(self.pan_dir)
         self.centre = self.centre + self.pan_dir * cfg.pan_speed_px / cfg.zoom_range[0]
         self._jumped = bool(rng.random() < cfg.jump_prob_per_s / self.fps)
         if self._jumped:
             angle = rng.uniform(0, 2 * np.pi)
-            self.centre = self.centre + rng.uniform(*cfg.jump_px) * np.array([np.cos(angle), np.sin(angle)])
+            size = rng.uniform(*cfg.jump_px)
+            step = size * np.array([np.cos(angle), np.sin(angle)])
+            # until version 7 the clamp below could undo a jump: along an axis where the view has
+            # no room (a world barely larger than the view) it jumps along the other only, and
+            # towards an edge it jumps the other way
+            lo, hi = self._centre_range()
+            free = hi - lo > 1.0
+            if free.any() and not free.all():
+                step = np.where(free, np.where(step >= 0, size, -size), 0.0)
+            target = self.centre + step
+            step[(target < lo) | (target > hi)] *= -1
+            before = self.centre.copy()
+            self.centre = self.centre + step
+            self._clamp_centre()
+            self._jumped = bool(np.hypot(*(self.centre - before)) >= cfg.jump_px[0] / 2)
         self._clamp_centre()
 
-    def _clamp_centre(self) -> None:
-        """Keep the view centre (world px) where the whole frame stays on the world at the
-        lowest zoom; the pan reverses along an axis it hit."""
+    def _centre_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The lowest and highest view centre (world px, (2,) each) at which the whole frame stays
+        on the world at the lowest zoom."""
         margin = 0.5 * np.hypot(*self.size) / self.cfg.zoom_range[0]
-        lo, hi = np.array([margin, margin]), np.array(self.world_wh) - margin
+        return np.array([margin, margin]), np.maximum(np.array([margin, margin]), np.array(self.world_wh) - margin)
+
+    def _clamp_centre(self) -> None:
+        """Keep the view centre in ``_centre_range``; the pan reverses along an axis it hit."""
+        lo, hi = self._centre_range()
         outside = (self.centre < lo) | (self.centre > hi)
         self.pan_dir[outside] *= -1
-        self.centre = np.clip(self.centre, lo, np.maximum(lo, hi))
+        self.centre = np.clip(self.centre, lo, hi)
 
     # ------------------------------------------------------------------ frames
     def next_frame(self, render: bool = True) -> SynthFrame:

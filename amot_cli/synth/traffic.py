@@ -9,7 +9,16 @@ from. So vehicles seldom drive through each other, as they did before renderer v
 of the vehicle-frames on `hard` overlapped another vehicle, 13-24 % on `uav`, mostly queueing
 into the one ahead or crossing an intersection; 0-2 % now, and a vehicle stops harder than it
 can brake about once per 1000 moving-vehicle-frames
-(benchmarks/results/traffic_v4/traffic_stats.py). Units: world px and frames.
+(benchmarks/results/traffic_v4/traffic_stats.py).
+
+Vehicles and pedestrians heed each other (renderer version 7): each is a body in the other's
+path; a pedestrian gives way at a crossing as a vehicle does, and a vehicle also waits before a
+crossing whose carriageway a pedestrian walking across its road is on. Patience (an agent held
+2 s stops heeding crossing bodies) runs out only for agents of one's own kind: no vehicle drives
+through a pedestrian, and no pedestrian walks through a vehicle. Before, neither saw the other,
+and 1-2 % of the pedestrian-frames stood on a vehicle's footprint, on a bus roof as drawn; now
+0-0.4 %, the rear of a long vehicle swinging over a sidewalk corner as it turns. Units: world
+px and frames.
 """
 from __future__ import annotations
 
@@ -122,7 +131,7 @@ class Traffic:
                 d, lane, length = (2 if forward else 3), centre + (-off if forward else off), h
             along = rng.uniform(0, length) if anywhere else (0.0 if forward else float(length))
             xy = (along, lane) if horizontal else (lane, along)
-            room = self._spot_room(i, np.array(xy), d, check_zones=anywhere and not pedestrian)
+            room = self._spot_room(i, np.array(xy), d, check_zones=anywhere)
             if room >= 0:
                 self._enter_at_safe_speed(i, room)
                 break
@@ -144,7 +153,8 @@ class Traffic:
         """For agent ``i`` at ``xy`` (world px) heading ``d``: the room, px, from its front to the
         gap it keeps behind the nearest placed moving agent of its lane and kind ahead of it (inf:
         none), or -1 where the spot is not clear: closer than that gap to one of them (ahead or
-        behind), or (``check_zones``) inside a crossing."""
+        behind), or (``check_zones``) inside a crossing (a vehicle's spans the crossing road and
+        its sidewalks, a pedestrian's the carriageway, as in ``_next_crossing``)."""
         axis = 0 if d < 2 else 1
         half = self.size_px[i, 0] / 2
         ped = self.classes == PEDESTRIAN
@@ -159,7 +169,7 @@ class Traffic:
         if check_zones:
             crossing = self.roads.v_roads if axis == 0 else self.roads.h_roads
             for centre, lanes in crossing:
-                reach = self.roads.half_width(lanes) + self.roads.sidewalk_px + half
+                reach = self.roads.half_width(lanes) + (0.0 if kind else self.roads.sidewalk_px) + half
                 if abs(xy[axis] - centre) < reach:
                     return -1.0
         front = near & (ahead > 0)
@@ -231,7 +241,7 @@ class Traffic:
             & (beyond < self.size_px[:, 0] + _GAP_M[0] * cfg.px_per_m)
         stopping = self.cur_speed ** 2 / (2 * brake) + self.cur_speed / 2
         slack = _STOP_LINE_M * cfg.px_per_m + self.cur_speed     # it may stop past the line, not in the crossing
-        must_stop = ((vehicles & give_way & ~impatient) | blocked) \
+        must_stop = ((moving & give_way & ~impatient) | blocked) \
             & (stopping <= np.maximum(line_gap, 0.0) + slack)          # else it is committed
         at_line = np.where(must_stop, safe_speed(line_gap, brake), np.inf)
         target = np.where(self.stop_left > 0, 0.0, self.speed)
@@ -313,10 +323,12 @@ class Traffic:
         room = other_along - ext_along - (along + length / 2)[:, None]
         same_dir = self.dir_idx[:, None] == self.dir_idx[None, :]
         in_path = ((np.abs(other_lateral - lateral[:, None]) < ext_across + width[:, None] / 2)
-                   & (other_along > along[:, None]) & (ped[:, None] == ped[None, :])
+                   & (other_along > along[:, None])
                    & ~self.static[None, :] & ~self.static[:, None] & ~np.eye(n, dtype=bool))
-        crossing = np.where(in_path & ~same_dir & (room >= 0), room, np.inf).min(axis=1)
-        room = np.where(in_path & (same_dir | ((room >= 0) & ~impatient[:, None])), room, np.inf)
+        same_kind = ped[:, None] == ped[None, :]
+        crossing = np.where(in_path & ~same_dir & same_kind & (room >= 0), room, np.inf).min(axis=1)
+        heeded = ~impatient[:, None] | ~same_kind      # patience runs out for one's own kind only
+        room = np.where(in_path & (same_dir | ((room >= 0) & heeded)), room, np.inf)
         lead = room.argmin(axis=1)
         dist = room[rows, lead]
         found = np.isfinite(dist)
@@ -331,9 +343,10 @@ class Traffic:
         crossing's far edge along the travel direction, relative to the agent's centre, px; (N,)
         whether the agent should give way there: a vehicle moving across the agent's road is in
         that intersection at over 1 m/s, or will reach it before the agent does and within
-        ``_YIELD_HORIZON_S`` (one standing there is a body in its path or not); and (N,) whether
-        the agent's body is inside any crossing now. A vehicle's crossing spans the crossing road
-        and its sidewalks, a pedestrian's only the carriageway."""
+        ``_YIELD_HORIZON_S`` (one standing there is a body in its path or not), or, for a
+        vehicle, a pedestrian walking across its road is on the carriageway there; and (N,)
+        whether the agent's body is inside any crossing now. A vehicle's crossing spans the
+        crossing road and its sidewalks, a pedestrian's only the carriageway."""
         n, roads, cfg = len(self.ids), self.roads, self.cfg
         line_gap, exit_along = np.full(n, np.inf), np.full(n, np.inf)
         in_zone = np.zeros(n, bool)
@@ -343,6 +356,7 @@ class Traffic:
         # when that is under _YIELD_HORIZON_S
         arrival = {True: np.full((len(roads.h_roads), len(roads.v_roads)), np.inf), False: None}
         arrival[False] = arrival[True].copy()
+        walkers = {True: np.zeros(arrival[True].shape, bool), False: np.zeros(arrival[True].shape, bool)}
         own_arrival = np.full(n, np.inf)                     # frames to the next crossing
         slowest = cfg.px_per_m / self.fps
         along, lateral = self._along()
@@ -365,6 +379,8 @@ class Traffic:
             s_in, c_in = np.nonzero(inside & moving_vehicle[:, None])
             cells = (road[s_in], c_in) if horizontal else (c_in, road[s_in])
             arrival[horizontal][cells] = 0.0
+            s_in, c_in = np.nonzero(inside & ped[sel][:, None])       # pedestrians on a carriageway
+            walkers[horizontal][(road[s_in], c_in) if horizontal else (c_in, road[s_in])] = True
             ahead = np.where(to_entry > 0, to_entry, np.inf)     # until the front is in it
             nxt = ahead.argmin(1)
             rows = np.arange(len(sel))
@@ -381,7 +397,8 @@ class Traffic:
         give_way = np.zeros(n, bool)
         for horizontal in (True, False):
             sel = np.flatnonzero((nxt_cell[:, 0] >= 0) & ((self.dir_idx < 2) == horizontal))
-            give_way[sel] = arrival[not horizontal][nxt_cell[sel, 0], nxt_cell[sel, 1]] < own_arrival[sel]
+            cell = (nxt_cell[sel, 0], nxt_cell[sel, 1])
+            give_way[sel] = (arrival[not horizontal][cell] < own_arrival[sel]) | (walkers[not horizontal][cell] & ~ped[sel])
         return line_gap, exit_along, give_way, in_zone
 
     def _maybe_turn(self, i: int, old_xy: NDArray[np.float64]) -> None:
