@@ -22,7 +22,7 @@ VAN, TRUCK, BUS = 5, 6, 9   # VisDrone category ids
 #: visible while the canopy painted over it; 7: vehicles and pedestrians heed each other: a
 #: vehicle waits for a pedestrian in its path or on the carriageway of its next crossing, a
 #: pedestrian for a vehicle in its path or nearing the carriageway it is about to cross, and no
-#: pedestrian starts inside a crossing -- 1-2 % of pedestrian-frames stood on a vehicle's roof;
+#: pedestrian starts inside a crossing -- up to 2 % of pedestrian-frames stood on a vehicle's roof;
 #: the camera draws from its own generator, so a traffic change no longer moves it, and a jump
 #: towards the world's edge goes the other way instead of being undone by the clamp)
 RENDER_VERSION = 7

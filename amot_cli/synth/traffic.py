@@ -16,8 +16,8 @@ path; a pedestrian gives way at a crossing as a vehicle does, and a vehicle also
 crossing whose carriageway a pedestrian walking across its road is on. Patience (an agent held
 2 s stops heeding crossing bodies) runs out only for agents of one's own kind: no vehicle drives
 through a pedestrian, and no pedestrian walks through a vehicle. Before, neither saw the other,
-and 1-2 % of the pedestrian-frames stood on a vehicle's footprint, on a bus roof as drawn; now
-0-0.4 %, the rear of a long vehicle swinging over a sidewalk corner as it turns. Units: world
+and 0.35-1.97 % of the pedestrian-frames stood on a vehicle's footprint, on a bus roof as drawn; now
+0-0.13 %, the rear of a long vehicle swinging over a sidewalk corner as it turns. Units: world
 px and frames.
 """
 from __future__ import annotations
@@ -296,13 +296,14 @@ class Traffic:
 
     def _leaders(self, impatient: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.float64],
                                                               NDArray[np.float64], NDArray[np.bool_]]:
-        """For each agent, the nearest moving agent of its kind (vehicle, pedestrian) whose body
-        lies across its path ahead: (N,) its index (-1: none), (N,) the room from the agent's
-        front to that body's near edge, px (inf: none), and (N,) that body's speed along the
-        agent's direction, px/frame (0 unless it drives the same way). Crossing or turning bodies
-        count, but only once clear of the agent: two that already overlap across each other must
-        not hold each other still; ``impatient`` (N,) agents heed only those driving their way.
-        Also (N,) whether a crossing body within 2 m holds the agent (impatient or not).
+        """For each agent, the nearest moving agent, vehicle or pedestrian, whose body lies across
+        its path ahead: (N,) its index (-1: none), (N,) the room from the agent's front to that
+        body's near edge, px (inf: none), and (N,) that body's speed along the agent's direction,
+        px/frame (0 unless it drives the same way). Crossing or turning bodies count, but only
+        once clear of the agent: two that already overlap across each other must not hold each
+        other still; ``impatient`` (N,) agents heed only those driving their way among their own
+        kind (a vehicle always waits for a pedestrian, and a pedestrian for a vehicle). Also (N,)
+        whether a crossing body of its own kind within 2 m holds the agent (impatient or not).
         Footprints: a vehicle's length x width, a pedestrian's width squared."""
         n = len(self.ids)
         ped = self.classes == PEDESTRIAN

@@ -8,8 +8,9 @@ matching of its boxes, so IDTP <= the most matches each frame allows, which CLEA
 where its bonus for keeping last frame's pairs picks fewer: IDF1 <= detection F1 up to that. The
 JSON keeps CLEAR's FP, FN, IDSW and MOTA but not the ground-truth count, which follows from
 MOTA = 1 - (FN + FP + IDSW) / GT. Prints, per split, each tracker's IDF1, its detection F1 and,
-for issue 10's target, the baseline's IDF1 + 5 (default folders: the fixed split and the two
-held-out seed pairs).
+for issue 10's target, the baseline's IDF1 + 5, and the split's camera jumps (``id_switches.json``,
+views that moved more than 10 px between frames; the baseline's switches follow them). Default
+folders: the fixed split and every held-out seed pair here (``uav*_hard*``).
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-DEFAULT_DIRS = (HERE.parent, HERE / "uav2100_hard3100", HERE / "uav2200_hard3200")
+DEFAULT_DIRS = (HERE.parent, *sorted(HERE.glob("uav*_hard*")))
 ROWS = ("amot", "baseline", "baseline_nogate")
 
 
@@ -31,16 +32,17 @@ def detection_f1(metrics: dict) -> float:
 
 
 def main(dirs: list[Path]) -> None:
-    print("| results | split | tracker | IDF1 | detection F1 of its boxes | IDs | baseline IDF1 + 5 |")
-    print("|---|---|---|---|---|---|---|")
+    print("| results | split | camera jumps | tracker | IDF1 | detection F1 of its boxes | IDs | baseline IDF1 + 5 |")
+    print("|---|---|---|---|---|---|---|---|")
     for folder in dirs:
         results = json.loads((folder / "ablation.json").read_text())["results"]
+        jumps = json.loads((folder / "id_switches.json").read_text())["camera_jumps"]
         for split in ("uav", "hard", "combined"):
             target = 100 * results["baseline"]["metrics"][split]["COMBINED"]["IDF1"] + 5
             for row in ROWS:
                 m = results[row]["metrics"][split]["COMBINED"]
                 name = "fixed split" if folder == HERE.parent else folder.name
-                print(f"| {name} | {split} | {results[row]['label']} | {100 * m['IDF1']:.1f} | "
+                print(f"| {name} | {split} | {jumps[split]} | {results[row]['label']} | {100 * m['IDF1']:.1f} | "
                       f"{100 * detection_f1(m):.1f} | {m['IDSW']} | {target:.1f} |")
 
 
