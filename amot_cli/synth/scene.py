@@ -126,6 +126,7 @@ class SyntheticScene:
         self.pan_dir /= np.linalg.norm(self.pan_dir)
         self.centre = self.centre + self.pan_dir * cfg.pan_speed_px / cfg.zoom_range[0]
         self._jumped = bool(rng.random() < cfg.jump_prob_per_s / self.fps)
+        before = self.centre.copy()
         if self._jumped:
             angle = rng.uniform(0, 2 * np.pi)
             size = rng.uniform(*cfg.jump_px)
@@ -139,11 +140,10 @@ class SyntheticScene:
                 step = np.where(free, np.where(step >= 0, size, -size), 0.0)
             target = self.centre + step
             step[(target < lo) | (target > hi)] *= -1
-            before = self.centre.copy()
             self.centre = self.centre + step
-            self._clamp_centre()
-            self._jumped = bool(np.hypot(*(self.centre - before)) >= cfg.jump_px[0] / 2)
         self._clamp_centre()
+        # a jump is one only where the view moved (a clamp can still take part of it back)
+        self._jumped = self._jumped and bool(np.hypot(*(self.centre - before)) >= cfg.jump_px[0] / 2)
 
     def _centre_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The lowest and highest view centre (world px, (2,) each) at which the whole frame stays
