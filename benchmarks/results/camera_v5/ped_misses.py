@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
 from amot_cli.metrics.detection import iou_xyxy  # noqa: E402
 from amot_cli.synth import RENDER_VERSION  # noqa: E402
-from benchmarks.detection_ap import LOW, evaluated, input_side_px, load_frames  # noqa: E402
+from benchmarks.detection_ap import LOW, evaluated, input_side_px, load_frames, scene_frames  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[3] / "models" / "amot-synth-s-int8.onnx"
 PEDESTRIAN = 1  # VisDrone class id
@@ -44,6 +44,20 @@ def outcome(gt_xyxy, ped_xyxy, cell_img_px: float) -> str:
     centre = (gt_xyxy[:2] + gt_xyxy[2:]) / 2
     dist = np.hypot(*(((ped_xyxy[:, :2] + ped_xyxy[:, 2:]) / 2) - centre).T) / cell_img_px
     return "misplaced box" if dist.min() <= 1.0 else "no box"
+
+
+def pedestrian_outcomes(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector):
+    """(``SynthFrame``, its ``SyntheticScene``, the pedestrian's index in the frame's objects,
+    ``outcome``) for each evaluated pedestrian (visibility >= the preset's ``min_visibility``,
+    outside ignored regions) of the set, with every detection above ``LOW``."""
+    for image, f, scene, _ in scene_frames(preset, seed, num_seqs, frames):
+        tensor, lb = det.preprocess(image)
+        d, _ = det.decode(det.run(tensor), lb, image.shape[:2])
+        keep, g, gt = evaluated(d.boxes_xyxy, f)
+        peds = d.boxes_xyxy[keep][d.classes[keep] == PEDESTRIAN]
+        for j, i in enumerate(np.flatnonzero(g)):
+            if f.classes[i] == PEDESTRIAN and f.visibility[i] >= scene.cfg.min_visibility:
+                yield f, scene, i, outcome(gt[j], peds, CELL_PX / lb.ratio)
 
 
 def count(preset: str, seed: int, num_seqs: int, frames: int, det: OnnxDetector

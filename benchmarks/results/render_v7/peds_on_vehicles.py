@@ -20,11 +20,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[3]
+sys.path.append(str(ROOT))   # after PYTHONPATH: an old checkout given there comes first
 sys.path.insert(0, str(ROOT / "benchmarks" / "results" / "camera_v5"))
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
 from amot_cli.synth import RENDER_VERSION  # noqa: E402
-from benchmarks.detection_ap import LOW, evaluated, scene_frames  # noqa: E402
-from ped_misses import CELL_PX, MODEL, PEDESTRIAN, outcome  # noqa: E402
+from benchmarks.detection_ap import LOW  # noqa: E402
+from ped_misses import MODEL, PEDESTRIAN, pedestrian_outcomes  # noqa: E402
 
 
 def inside_quads(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
@@ -40,25 +41,20 @@ def inside_quads(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
 def count(spec: str, det: OnnxDetector) -> dict[str, int]:
     preset, seed, num_seqs, frames = spec.split(":")
     c = {"evaluated": 0, "on a vehicle": 0, "missed": 0, "missed on a vehicle": 0}
-    for image, f, scene, _ in scene_frames(preset, int(seed), int(num_seqs), int(frames)):
-        polys, upright = scene.frame_polygons()
-        index = {int(t): j for j, t in enumerate(scene.traffic.ids)}
-        rows = np.array([index[int(t)] for t in f.ids], np.int64)
-        vehicles = polys[rows[f.classes != PEDESTRIAN]]
-        tensor, lb = det.preprocess(image)
-        d, _ = det.decode(det.run(tensor), lb, image.shape[:2])
-        keep, g, gt = evaluated(d.boxes_xyxy, f)
-        peds = d.boxes_xyxy[keep][d.classes[keep] == PEDESTRIAN]
-        for j, i in enumerate(np.flatnonzero(g)):
-            if f.classes[i] != PEDESTRIAN or f.visibility[i] < scene.cfg.min_visibility:
-                continue
-            feet = polys[rows[i], 2:4].mean(0)
-            on = bool(inside_quads(feet[None], vehicles)[0])
-            missed = outcome(gt[j], peds, CELL_PX / lb.ratio) != "found"
-            c["evaluated"] += 1
-            c["on a vehicle"] += on
-            c["missed"] += missed
-            c["missed on a vehicle"] += on and missed
+    last = None   # (frame, its drawn quads, its objects' rows in them, the vehicles' quads)
+    for f, scene, i, result in pedestrian_outcomes(preset, int(seed), int(num_seqs), int(frames), det):
+        if last is None or last[0] is not f:
+            polys, _ = scene.frame_polygons()
+            index = {int(t): j for j, t in enumerate(scene.traffic.ids)}
+            rows = np.array([index[int(t)] for t in f.ids], np.int64)
+            last = (f, polys, rows, polys[rows[f.classes != PEDESTRIAN]])
+        _, polys, rows, vehicles = last
+        on = bool(inside_quads(polys[rows[i], 2:4].mean(0)[None], vehicles)[0])
+        missed = result != "found"
+        c["evaluated"] += 1
+        c["on a vehicle"] += on
+        c["missed"] += missed
+        c["missed on a vehicle"] += on and missed
     return c
 
 

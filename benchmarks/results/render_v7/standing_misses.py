@@ -17,8 +17,8 @@ ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks" / "results" / "camera_v5"))
 from amot_cli.detect.onnx_model import OnnxDetector  # noqa: E402
-from benchmarks.detection_ap import LOW, evaluated, scene_frames  # noqa: E402
-from ped_misses import CELL_PX, MODEL, PEDESTRIAN, outcome  # noqa: E402
+from benchmarks.detection_ap import LOW  # noqa: E402
+from ped_misses import MODEL, pedestrian_outcomes  # noqa: E402
 
 
 def main(specs: list[str]) -> None:
@@ -28,17 +28,9 @@ def main(specs: list[str]) -> None:
     for spec in specs:
         preset, seed, num_seqs, frames = spec.split(":")
         counts = np.zeros((2, 2), int)   # [missed][standing]
-        for image, f, scene, _ in scene_frames(preset, int(seed), int(num_seqs), int(frames)):
-            row = {int(t): j for j, t in enumerate(scene.traffic.ids)}
-            tensor, lb = det.preprocess(image)
-            d, _ = det.decode(det.run(tensor), lb, image.shape[:2])
-            keep, g, gt = evaluated(d.boxes_xyxy, f)
-            peds = d.boxes_xyxy[keep][d.classes[keep] == PEDESTRIAN]
-            for j, i in enumerate(np.flatnonzero(g)):
-                if f.classes[i] != PEDESTRIAN or f.visibility[i] < scene.cfg.min_visibility:
-                    continue
-                missed = outcome(gt[j], peds, CELL_PX / lb.ratio) != "found"
-                counts[int(missed), int(scene.traffic.cur_speed[row[int(f.ids[i])]] == 0)] += 1
+        for f, scene, i, result in pedestrian_outcomes(preset, int(seed), int(num_seqs), int(frames), det):
+            row = int(np.flatnonzero(scene.traffic.ids == f.ids[i])[0])
+            counts[int(result != "found"), int(scene.traffic.cur_speed[row] == 0)] += 1
         found, missed = counts[0], counts[1]
         print(f"| `{spec}` | {found[1] / found.sum():.3f} | {missed[1] / missed.sum():.3f} | {missed.sum()} |")
 
