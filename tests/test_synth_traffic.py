@@ -129,11 +129,11 @@ def test_the_later_of_two_cars_nearing_an_intersection_gives_way() -> None:
 def test_few_vehicles_overlap_in_busy_scenes(preset: str, seeds: tuple[int, ...], limit: float) -> None:
     """Share of the vehicle-frames (every moving or parked vehicle in the world) whose footprint
     overlaps another vehicle's: about 0.28 (hard) and 0.14 (uav) before renderer version 4;
-    0.010 and 0.005 with version 6 (200 frames, seed 3000 / seeds 11000-11002), 0.018 and 0.005
+    0.010 and 0.005 with version 6 (200 frames, seed 3000 / seeds 11000-11002), 0.020 and 0.006
     with version 7, whose vehicles also wait for pedestrians. What is left is mostly gridlock
     inside an intersection, which a vehicle held 2 s resolves by squeezing through, and a turn
     across the next lane. One seed's share swings with such a gridlock (`uav` 11000 alone:
-    0.004 with version 6, 0.014 with version 7), so `uav` takes three."""
+    0.004 with version 6, 0.012 with version 7), so `uav` takes three."""
     hit, total = 0, 0
     for seed in seeds:
         scene = SyntheticScene(get_preset(preset), seed)
@@ -192,8 +192,8 @@ def test_a_pedestrian_waits_at_the_kerb_for_a_car() -> None:
 
 def test_pedestrians_seldom_stand_on_a_vehicle_in_busy_scenes() -> None:
     """Share of the pedestrian-frames whose ground point lies on a vehicle's footprint, `hard`
-    seed 3000, 200 frames: 0.017 before version 7 (neither kind heeded the other, and a
-    pedestrian could start inside a crossing), 0.0006 with it. What is left is the rear of a long
+    seed 3000, 200 frames: 0.025 before version 7 (neither kind heeded the other, and a
+    pedestrian could start inside a crossing), 0.0002 with it. What is left is the rear of a long
     vehicle swinging over the corner of a sidewalk as it turns."""
     scene = SyntheticScene(get_preset("hard"), 3000)
     tr = scene.traffic
