@@ -18,7 +18,7 @@ crossing whose carriageway a pedestrian walking across its road is on. Patience 
 through a pedestrian, and no pedestrian walks through a vehicle. Before, neither saw the other,
 and 0.35-1.97 % of the pedestrian-frames stood on a vehicle's footprint, on a bus roof as drawn; now
 0-0.13 %, the rear of a long vehicle swinging over a sidewalk corner as it turns. Units: world
-px and frames.
+px and frames. Who is ahead of whom and who gives way: ``right_of_way.py``.
 """
 from __future__ import annotations
 
@@ -26,16 +26,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amot_cli.synth.presets import SceneConfig
+from amot_cli.synth.right_of_way import STOP_LINE_M, leaders, next_crossing
 from amot_cli.synth.world import (DIRS, MARKINGS_BGR, PALETTE_BGR, PEDESTRIAN, PEDESTRIAN_SIZE_M,
                                   VEHICLE_TYPES, RoadGrid, pick_road)
 
 #: acceleration in m/s per frame (vehicles, pedestrians); braking is twice it
 _ACCEL_M_S_PER_FRAME = (0.12, 0.5)
-#: the gap, m, an agent keeps behind the one ahead (vehicles, pedestrians) and before a stop line
+#: the gap, m, an agent keeps behind the one ahead (vehicles, pedestrians); before a stop line:
+#: right_of_way.STOP_LINE_M
 _GAP_M = (1.5, 0.4)
-_STOP_LINE_M = 1.0
-#: a vehicle gives way to crossing traffic that reaches the intersection before it within this, s
-_YIELD_HORIZON_S = 2.0
 
 
 def safe_speed(room_px: NDArray[np.float64], brake_px: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -154,7 +153,7 @@ class Traffic:
         gap it keeps behind the nearest placed moving agent of its lane and kind ahead of it (inf:
         none), or -1 where the spot is not clear: closer than that gap to one of them (ahead or
         behind), or (``check_zones``) inside a crossing (a vehicle's spans the crossing road and
-        its sidewalks, a pedestrian's the carriageway, as in ``_next_crossing``)."""
+        its sidewalks, a pedestrian's the carriageway, as in ``right_of_way.next_crossing``)."""
         axis = 0 if d < 2 else 1
         half = self.size_px[i, 0] / 2
         ped = self.classes == PEDESTRIAN
@@ -227,7 +226,7 @@ class Traffic:
         impatient = self.held > 2 * self.fps
         follow, lead, room_to_lead, lead_speed, held = self._follow(impatient)
         has_lead = lead >= 0
-        line_gap, exit_along, give_way, in_zone = self._next_crossing()
+        line_gap, exit_along, give_way, in_zone = next_crossing(self)
         # start / continue stops (never inside an intersection)
         starts = vehicles & ~in_zone & (self.stop_left == 0) & (rng.random(n) < cfg.stop_prob_per_s / self.fps)
         lo, hi = (int(v * self.fps) for v in cfg.stop_duration_s)
@@ -240,7 +239,7 @@ class Traffic:
         blocked = vehicles & (lead_speed < cfg.px_per_m / self.fps) \
             & (beyond < self.size_px[:, 0] + _GAP_M[0] * cfg.px_per_m)
         stopping = self.cur_speed ** 2 / (2 * brake) + self.cur_speed / 2
-        slack = _STOP_LINE_M * cfg.px_per_m + self.cur_speed     # it may stop past the line, not in the crossing
+        slack = STOP_LINE_M * cfg.px_per_m + self.cur_speed     # it may stop past the line, not in the crossing
         must_stop = ((moving & give_way & ~impatient) | blocked) \
             & (stopping <= np.maximum(line_gap, 0.0) + slack)          # else it is committed
         at_line = np.where(must_stop, safe_speed(line_gap, brake), np.inf)
@@ -279,128 +278,13 @@ class Traffic:
                                                            NDArray[np.bool_]]:
         """(N,) the speed, px/frame, from which each agent could brake to a stop with its gap
         behind the body ahead were that body to brake too (inf: none ahead), then what
-        ``_leaders(impatient)`` returns."""
+        ``right_of_way.leaders`` returns."""
         kind = (self.classes == PEDESTRIAN).astype(np.int64)
         brake = 2.0 * self._accel_px()
-        lead, room_to_lead, lead_speed, held = self._leaders(impatient)
+        lead, room_to_lead, lead_speed, held = leaders(self, impatient)
         keep = room_to_lead - np.array(_GAP_M)[kind] * self.cfg.px_per_m
         follow = np.where(lead >= 0, safe_speed(keep + lead_speed ** 2 / (2 * brake), brake), np.inf)
         return follow, lead, room_to_lead, lead_speed, held
-
-    def _along(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(N,) position along each agent's travel direction and (N,) across it, world px."""
-        n = len(self.ids)
-        axis = np.where(self.dir_idx < 2, 0, 1)
-        sign = np.where(self.dir_idx % 2 == 0, 1.0, -1.0)
-        return self.pos[np.arange(n), axis] * sign, self.pos[np.arange(n), 1 - axis]
-
-    def _leaders(self, impatient: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.float64],
-                                                              NDArray[np.float64], NDArray[np.bool_]]:
-        """For each agent, the nearest moving agent, vehicle or pedestrian, whose body lies across
-        its path ahead: (N,) its index (-1: none), (N,) the room from the agent's front to that
-        body's near edge, px (inf: none), and (N,) that body's speed along the agent's direction,
-        px/frame (0 unless it drives the same way). Crossing or turning bodies count, but only
-        once clear of the agent: two that already overlap across each other must not hold each
-        other still; ``impatient`` (N,) agents heed only those driving their way among their own
-        kind (a vehicle always waits for a pedestrian, and a pedestrian for a vehicle). Also (N,)
-        whether a crossing body of its own kind within 2 m holds the agent (impatient or not).
-        Footprints: a vehicle's length x width, a pedestrian's width squared."""
-        n = len(self.ids)
-        ped = self.classes == PEDESTRIAN
-        axis = np.where(self.dir_idx < 2, 0, 1)
-        sign = np.where(self.dir_idx % 2 == 0, 1.0, -1.0)
-        rows = np.arange(n)
-        along = self.pos[rows, axis] * sign
-        lateral = self.pos[rows, 1 - axis]
-        other_along = self.pos[:, axis].T * sign[:, None]            # [i, j]: j in i's frame
-        other_lateral = self.pos[:, 1 - axis].T
-        length = self.size_px[:, 0]
-        width = np.where(ped, self.size_px[:, 0], self.size_px[:, 1])
-        travel = np.arctan2(DIRS[self.dir_idx, 1], DIRS[self.dir_idx, 0])
-        rel = self.heading[None, :] - travel[:, None]
-        c, s = np.abs(np.cos(rel)), np.abs(np.sin(rel))
-        ext_along = 0.5 * (c * length[None] + s * width[None])
-        ext_across = 0.5 * (s * length[None] + c * width[None])
-        room = other_along - ext_along - (along + length / 2)[:, None]
-        same_dir = self.dir_idx[:, None] == self.dir_idx[None, :]
-        in_path = ((np.abs(other_lateral - lateral[:, None]) < ext_across + width[:, None] / 2)
-                   & (other_along > along[:, None])
-                   & ~self.static[None, :] & ~self.static[:, None] & ~np.eye(n, dtype=bool))
-        same_kind = ped[:, None] == ped[None, :]
-        crossing = np.where(in_path & ~same_dir & same_kind & (room >= 0), room, np.inf).min(axis=1)
-        heeded = ~impatient[:, None] | ~same_kind      # patience runs out for one's own kind only
-        room = np.where(in_path & (same_dir | ((room >= 0) & heeded)), room, np.inf)
-        lead = room.argmin(axis=1)
-        dist = room[rows, lead]
-        found = np.isfinite(dist)
-        speed = np.where(found & same_dir[rows, lead], self.cur_speed[lead], 0.0)
-        held = crossing < 2.0 * self.cfg.px_per_m
-        return np.where(found, lead, -1), dist, speed, held
-
-    def _next_crossing(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
-                                      NDArray[np.bool_]]:
-        """For each agent, the next crossing road ahead (until its front is in it): (N,) room from
-        its front to that crossing's stop line, px (< 0: over the line; inf: none ahead); (N,) the
-        crossing's far edge along the travel direction, relative to the agent's centre, px; (N,)
-        whether the agent should give way there: a vehicle moving across the agent's road is in
-        that intersection at over 1 m/s, or will reach it before the agent does and within
-        ``_YIELD_HORIZON_S`` (one standing there is a body in its path or not), or, for a
-        vehicle, a pedestrian walking across its road is on the carriageway there; and (N,)
-        whether the agent's body is inside any crossing now. A vehicle's crossing spans the
-        crossing road and its sidewalks, a pedestrian's only the carriageway."""
-        n, roads, cfg = len(self.ids), self.roads, self.cfg
-        line_gap, exit_along = np.full(n, np.inf), np.full(n, np.inf)
-        in_zone = np.zeros(n, bool)
-        nxt_cell = np.full((n, 2), -1)                       # (h road, v road) of the next crossing
-        # per intersection (h road, v road), the earliest frame at which a vehicle moving along
-        # h / v roads is in it: 0 while in it at over 1 m/s, else its time to the crossing
-        # when that is under _YIELD_HORIZON_S
-        arrival = {True: np.full((len(roads.h_roads), len(roads.v_roads)), np.inf), False: None}
-        arrival[False] = arrival[True].copy()
-        walkers = {True: np.zeros(arrival[True].shape, bool), False: np.zeros(arrival[True].shape, bool)}
-        own_arrival = np.full(n, np.inf)                     # frames to the next crossing
-        slowest = cfg.px_per_m / self.fps
-        along, lateral = self._along()
-        ped = self.classes == PEDESTRIAN
-        half = self.size_px[:, 0] / 2
-        for horizontal in (True, False):
-            own, crossing = (roads.h_roads, roads.v_roads) if horizontal else (roads.v_roads, roads.h_roads)
-            sel = np.flatnonzero(~self.static & ((self.dir_idx < 2) == horizontal))
-            if not len(sel) or not own or not crossing:
-                continue
-            road = np.abs(lateral[sel, None] - np.array([c for c, _ in own])[None]).argmin(1)
-            centre = np.array([c for c, _ in crossing])[None] * np.where(self.dir_idx[sel] % 2 == 0, 1.0, -1.0)[:, None]
-            reach = np.array([roads.half_width(k) for _, k in crossing])[None] \
-                + np.where(ped[sel], 0.0, roads.sidewalk_px)[:, None]    # (S, C)
-            front, rear = along[sel] + half[sel], along[sel] - half[sel]
-            to_entry = centre - reach - front[:, None]
-            inside = (to_entry < 0) & (rear[:, None] < centre + reach)
-            in_zone[sel] = inside.any(1)
-            moving_vehicle = ~ped[sel] & (self.cur_speed[sel] > slowest)
-            s_in, c_in = np.nonzero(inside & moving_vehicle[:, None])
-            cells = (road[s_in], c_in) if horizontal else (c_in, road[s_in])
-            arrival[horizontal][cells] = 0.0
-            s_in, c_in = np.nonzero(inside & ped[sel][:, None])       # pedestrians on a carriageway
-            walkers[horizontal][(road[s_in], c_in) if horizontal else (c_in, road[s_in])] = True
-            ahead = np.where(to_entry > 0, to_entry, np.inf)     # until the front is in it
-            nxt = ahead.argmin(1)
-            rows = np.arange(len(sel))
-            eta = np.where(moving_vehicle, ahead[rows, nxt] / np.maximum(self.cur_speed[sel], 1e-9), np.inf)
-            own_arrival[sel] = eta
-            soon = np.flatnonzero(eta < _YIELD_HORIZON_S * self.fps)
-            cells = (road[soon], nxt[soon]) if horizontal else (nxt[soon], road[soon])
-            np.minimum.at(arrival[horizontal], cells, eta[soon])
-            line_gap[sel] = ahead[rows, nxt] - _STOP_LINE_M * cfg.px_per_m   # < 0: over the line
-            found = np.isfinite(line_gap[sel])
-            exit_along[sel] = np.where(found, (centre + reach)[rows, nxt] - along[sel], np.inf)
-            cell = np.stack([road, nxt], 1) if horizontal else np.stack([nxt, road], 1)
-            nxt_cell[sel] = np.where(found[:, None], cell, -1)
-        give_way = np.zeros(n, bool)
-        for horizontal in (True, False):
-            sel = np.flatnonzero((nxt_cell[:, 0] >= 0) & ((self.dir_idx < 2) == horizontal))
-            cell = (nxt_cell[sel, 0], nxt_cell[sel, 1])
-            give_way[sel] = (arrival[not horizontal][cell] < own_arrival[sel]) | (walkers[not horizontal][cell] & ~ped[sel])
-        return line_gap, exit_along, give_way, in_zone
 
     def _maybe_turn(self, i: int, old_xy: NDArray[np.float64]) -> None:
         """Turn at an intersection whose target-lane line the agent crossed this frame."""
