@@ -3,8 +3,9 @@
 # (16 cores, torch/onnxruntime/OpenCV installed, no network, 10 minutes a command). What it is
 # for: renderer version 6's corrected pedestrian labels and version 7's traffic, where no
 # pedestrian stands on a vehicle (benchmarks/results/render_v6/, render_v7/), on which only
-# stage 12 was trained, for 65 CPU minutes (~7700 pairs; benchmarks/results/trial_stage12_ped_v7/),
-# at far more pairs than the CPU allows: here the 14 loader processes render ~150 pairs a second.
+# stages 12 and 13 were trained, 65 CPU minutes each (~15800 pairs in all; benchmarks/results/
+# trial_stage12_ped_v7/, trial_stage13_hard/), at far more pairs than the CPU allows: here the 14
+# loader processes render ~150 pairs a second.
 #
 #   run(command="bash export/device_retrain.sh", timeout_s=570)     # the device tool, from the repo root
 #   DEVICE=cpu MINUTES=0.5 WORKERS=1 BATCH=2 OUT=/tmp/dev bash export/device_retrain.sh   # dry run here
