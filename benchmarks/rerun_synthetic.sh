@@ -21,12 +21,7 @@ for pair in ${HELDOUT_PAIRS:-2100:3100 2200:3200}; do
       --peers-dir "$L/peers-$u" --peers-python "$PEERS" > "$L/ra-seeds-$u.log" 2>&1
   echo "heldout $pair $(date +%T)"
 done
-for spec in hard:3000:10:40 hard:8000:3:80 hard:12000:10:40 uav:1000:10:60 uav:20000:20:30 uav:11000:3:80 uav:12000:10:40; do
-  IFS=: read -r p s n f <<< "$spec"
-  python benchmarks/detection_ap.py --model "$N" --preset "$p" --num-seqs "$n" --frames "$f" --seed "$s" \
-      --out "$OUT/det_$p$s" > /dev/null
-  echo "det $spec $(date +%T)"
-done
+PARTS=held-out benchmarks/detection_sets.sh "$N" "$OUT"
 python benchmarks/reid.py "$N" --split uav:2000 --split hard:3000 --split uav:7000:3 --split hard:8000:3 \
     --split uav:11000:3 --num-seqs 10 --frames 80 --out "$OUT/reid.json" | tail -3
 echo "reid $(date +%T)"

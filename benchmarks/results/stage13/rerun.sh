@@ -7,7 +7,8 @@
 #    benchmarks/results/*.md and results/heldout_seeds/);
 # 2. the network latency, interleaved: stage 8 (the graph of issue 10's day, commit f5994dc),
 #    stage 12 (bundled until now, commit fc5d5a1) and stage 13;
-# 3. AP50 on the twelve `hard` seed sets against stage 12's (../stage12/seeds/).
+# 3. AP50 on the twelve `hard` seed sets against stage 12's (../stage12/seeds/). (As run, steps 1
+#    and 3 spelled out detection_sets.sh's two loops; the same commands.)
 set -e
 cd "$(dirname "$0")/../../.."
 source /work/venv/bin/activate
@@ -18,9 +19,4 @@ git show f5994dc:models/amot-synth-s-int8.onnx > "$L/stage8-int8.onnx"
 git show fc5d5a1:models/amot-synth-s-int8.onnx > "$L/stage12-int8.onnx"
 python benchmarks/net_latency.py "$L/stage8-int8.onnx" "$L/stage12-int8.onnx" "$N" --frames 200 --out "$OUT/net_latency" | tail -4
 echo "latency $(date +%T)"
-for s in 3000 4000 5000 6000 7000 8000 9000 10000 11000 12000 13000 14000; do
-  python benchmarks/detection_ap.py --model "$N" --preset hard --num-seqs 3 --frames 80 --seed $s \
-      --out "$OUT/seeds/det_hard$s" > /dev/null
-done
-echo "seeds $(date +%T)"
-python benchmarks/results/render_v7/seed_table.py "$OUT/seeds" benchmarks/results/stage12/seeds > "$OUT/seeds/table.md"
+PARTS=seeds benchmarks/detection_sets.sh "$N" "$OUT" benchmarks/results/stage12/seeds
